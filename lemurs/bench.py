@@ -1,0 +1,116 @@
+"""``lemurs bench SUITE``: benchmarks that print a table and write JSON.
+
+Every suite is a module in :mod:`lemurs.benchmarks` with ``add_arguments(parser)`` and
+``run(args) -> list[dict]``; rows are printed as a table and written, with the machine
+description, to ``--json`` (default ``bench-SUITE.json``). Timings are medians over
+``--repeats`` runs. The number of torch threads is fixed by ``--threads`` and reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+SUITES: dict[str, str] = {
+    "datagen": "lemurs.benchmarks.datagen",
+    "train-step": "lemurs.benchmarks.train_step",
+    "rollout": "lemurs.benchmarks.rollout",
+    "backbones": "lemurs.benchmarks.backbones",
+    "evaluate": "lemurs.benchmarks.evaluate",
+}
+
+
+def median_time(function: Callable[[], Any], repeats: int = 5, warmup: int = 1) -> tuple[float, list[float]]:
+    """Median wall time in seconds of ``function()`` over ``repeats`` runs (after ``warmup``)."""
+    for _ in range(warmup):
+        function()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        function()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times), times
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, in MiB (Linux reports KiB)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 1024.0 if sys.platform != "darwin" else peak / 2**20
+
+
+def current_rss_mb() -> float:
+    try:
+        with open("/proc/self/statm") as handle:
+            pages = int(handle.read().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except OSError:  # not Linux
+        return float("nan")
+
+
+def machine() -> dict[str, Any]:
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cpus": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+    }
+
+
+def format_table(rows: list[dict[str, Any]]) -> str:
+    """A markdown table of ``rows`` (columns in first-seen order)."""
+    if not rows:
+        return "(no rows)"
+    columns: list[str] = []
+    for row in rows:
+        columns += [key for key in row if key not in columns]
+
+    def cell(value: Any) -> str:
+        if isinstance(value, float):
+            return f"{value:.4g}"
+        return str(value)
+
+    body = [[cell(row.get(column, "")) for column in columns] for row in rows]
+    widths = [max(len(column), *(len(line[k]) for line in body)) for k, column in enumerate(columns)]
+    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(columns, widths)) + " |"]
+    lines.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
+    lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(line, widths)) + " |" for line in body]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0].startswith("-"):
+        print("usage: lemurs bench SUITE [options]\n\nsuites: " + ", ".join(SUITES))
+        return 0 if argv and argv[0] in {"-h", "--help"} else 2
+    name = argv[0]
+    if name not in SUITES:
+        print(f"lemurs bench: unknown suite {name!r}; valid suites: {', '.join(SUITES)}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(SUITES[name])
+    parser = argparse.ArgumentParser(prog=f"lemurs bench {name}", description=module.__doc__)
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per case (median)")
+    parser.add_argument("--json", default=None, help=f"output JSON path (default bench-{name}.json)")
+    module.add_arguments(parser)
+    args = parser.parse_args(argv[1:])
+    import torch
+
+    torch.set_num_threads(args.threads)
+    rows = module.run(args)
+    print(format_table(rows))
+    path = args.json or f"bench-{name}.json"
+    with open(path, "w") as handle:
+        json.dump({"suite": name, "machine": machine(), "repeats": args.repeats, "rows": rows}, handle, indent=2)
+    print(f"\nwrote {path} (torch threads: {torch.get_num_threads()}, medians of {args.repeats} runs)")
+    return 0

@@ -1,0 +1,1 @@
+"""Benchmark suites for ``lemurs bench`` (one module per suite)."""

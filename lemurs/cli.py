@@ -1,0 +1,70 @@
+"""The ``lemurs`` command: a thin dispatcher over verbs that are plain Python functions.
+
+``fit``, ``validate`` and ``test`` go to the LightningCLI in :mod:`lemurs.training`; every
+other verb lives in its own module and is imported only when used, so ``lemurs --help``
+stays fast.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Sequence
+
+# verb -> ("module:function", one-line help). Each function takes ``argv`` (the
+# arguments after the verb) and returns a process exit code.
+VERBS: dict[str, tuple[str, str]] = {
+    "generate": ("lemurs.data:generate_main", "generate (or reuse) a cached demonstration dataset"),
+    "fit": ("lemurs.training:cli_main", "train a policy (LightningCLI; --help for every option)"),
+    "validate": ("lemurs.training:cli_main", "validate a checkpoint on the evaluation windows"),
+    "test": ("lemurs.training:cli_main", "test a checkpoint on the evaluation windows"),
+    "evaluate": ("lemurs.evaluate:main", "closed-loop evaluation of a checkpoint over team sizes"),
+    "sweep": ("lemurs.sweep:main", "run a grid of tasks x backbones x seeds x overrides"),
+    "compare": ("lemurs.compare:main", "learning curves and tables from a sweep directory"),
+    "bench": ("lemurs.bench:main", "benchmarks: datagen, train-step, rollout, backbones, evaluate"),
+    "list": ("lemurs.cli:list_main", "list registered tasks and backbones"),
+}
+
+
+def list_main(argv: Sequence[str]) -> int:
+    """``lemurs list``: the registered tasks and backbones."""
+    from lemurs.backbones import BACKBONES
+    from lemurs.tasks import list_tasks
+
+    print("tasks:     " + ", ".join(list_tasks()))
+    names = []
+    for name in BACKBONES.names():
+        aliases = sorted(a for a, k in BACKBONES.aliases().items() if k == name)
+        names.append(name + (f" (alias {', '.join(aliases)})" if aliases else ""))
+    print("backbones: " + ", ".join(names))
+    return 0
+
+
+def _usage() -> str:
+    width = max(map(len, VERBS))
+    lines = ["usage: lemurs VERB [options]", "", "verbs:"]
+    lines += [f"  {verb:<{width}}  {help_}" for verb, (_, help_) in VERBS.items()]
+    lines += ["", "Run 'lemurs VERB --help' for the options of one verb."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in {"-h", "--help", "help"}:
+        print(_usage())
+        return 0
+    verb, rest = argv[0], argv[1:]
+    if verb not in VERBS:
+        print(f"lemurs: unknown verb {verb!r}; valid verbs: {', '.join(VERBS)}", file=sys.stderr)
+        return 2
+    target, _ = VERBS[verb]
+    module_name, function_name = target.split(":")
+    function = getattr(importlib.import_module(module_name), function_name)
+    if module_name == "lemurs.training":
+        rest = [verb, *rest]  # LightningCLI takes the subcommand itself
+    code = function(rest)
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,186 @@
+"""Distributed deployment: each robot computes its own control from neighbours' messages
+in three communication rounds (paper Sec. "Deploying LEMURS", spec §3).
+
+1. robot i receives ``x_j`` from every neighbour and computes ``Z^J_ij``, ``Z^R_ij``,
+   ``H^(i)`` and ``∂H^(i)/∂x_j`` for ``j ∈ S_i``;
+2. it receives ``∂H^(j)/∂x_i``, ``Z^J_ji``, ``Z^R_ji`` and computes ``∂H/∂x_i``,
+   ``[J]_ij`` and ``[R]_ij``;
+3. it receives ``∂H/∂x_j`` and computes ``u_i``.
+
+Each :class:`RobotController` sees only its own state and goal and what its neighbours
+send it; :class:`DistributedTeam` routes the messages along the task's graph and counts
+them. The result equals :meth:`PortHamiltonianPolicy.control` (tests check 1e-5). This
+module simulates a team robot by robot, so it loops over robots by design; it is not the
+training hot path. One-hop neighbourhoods only (k = 1): for k > 1 messages would have to be
+relayed, which the paper's protocol does not describe.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+from torch import Tensor
+
+from lemurs.backbones.base import TokenSet
+from lemurs.head import STATE, PortHamiltonianPolicy
+from lemurs.neighbourhood import energy_tokens, padded_neighbourhoods
+
+_GYRATOR = torch.tensor([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]])
+
+
+@dataclass
+class Traffic:
+    """Messages and floats one robot sent in one control step, per round."""
+
+    messages: list[int] = field(default_factory=lambda: [0, 0, 0])
+    floats: list[int] = field(default_factory=lambda: [0, 0, 0])
+
+    def send(self, round_: int, tensors: list[Tensor]) -> None:
+        self.messages[round_] += 1
+        self.floats[round_] += sum(t.numel() for t in tensors)
+
+
+class RobotController:
+    """Robot ``index``'s side of the three-round protocol.
+
+    Args:
+        policy: the trained policy (its three backbones are shared by every robot).
+        index: this robot's identifier within the team.
+        team_size: n, needed only by fixed-size backbones.
+    """
+
+    def __init__(self, policy: PortHamiltonianPolicy, index: int, team_size: int) -> None:
+        if policy.hops != 1:
+            raise ValueError(f"distributed deployment supports one-hop neighbourhoods only, the policy uses k = {policy.hops}")
+        self.policy = policy
+        self.index = index
+        self.team_size = team_size
+
+    def round_one(self, state: Tensor, goal: Tensor, neighbours: dict[int, Tensor], weights: dict[int, float]) -> dict[int, tuple[Tensor, ...]]:
+        """From ``x_j`` of the neighbours: this robot's encodings, ``H^(i)`` and ``∂H^(i)/∂x_j``.
+
+        Returns the round-two message for every neighbour ``j``:
+        ``(∂H^(i)/∂x_j, Z^J_ij, Z^R_ij)`` (``Z^J`` empty for the gyrator J).
+        """
+        policy = self.policy
+        order = [self.index, *sorted(neighbours)]
+        with torch.enable_grad():
+            states = torch.stack([state, *(neighbours[j] for j in order[1:])]).detach().requires_grad_(True)
+            relative = torch.cat([(states[0] - goal).unsqueeze(0), states[0].unsqueeze(0) - states[1:]]).unsqueeze(0)
+            mask = torch.ones(1, len(order), dtype=torch.bool)
+            member = torch.tensor([order])
+            weight = torch.tensor([[weights[j] for j in order]], dtype=state.dtype)
+            rj = TokenSet(relative, mask, member, weight, 1, self.team_size)
+            h = rj.with_features(energy_tokens(relative, mask, policy.norm_offset))
+            energy = policy.hamiltonian(h).sum()
+            (energy_gradient,) = torch.autograd.grad(energy, states)
+        with torch.no_grad():
+            rj = rj.with_features(relative.detach())
+            factor = policy.r_encoder(rj)[0].unflatten(-1, (STATE, STATE))
+            self.z_r = factor @ factor.transpose(-1, -2)  # [S, 4, 4], Z^R_ij = B Bᵀ
+            j_encoding = policy.j_encoder(rj)[0]
+            self.z_j = j_encoding.unflatten(-1, (STATE, STATE)) if policy.j_form == "general" else j_encoding
+        self.order = order
+        self.own_energy_gradient = energy_gradient[0]
+        outgoing = {}
+        for slot, j in enumerate(order[1:], start=1):
+            j_block = self.z_j[slot] if policy.j_form == "general" else torch.empty(0)
+            outgoing[j] = (energy_gradient[slot], j_block, self.z_r[slot])
+        return outgoing
+
+    def round_two(self, received: dict[int, tuple[Tensor, ...]]) -> Tensor:
+        """From ``(∂H^(j)/∂x_i, Z^J_ji, Z^R_ji)``: ``∂H/∂x_i`` and the blocks of row i of J and R.
+
+        Returns ``∂H/∂x_i``, the round-three message for every neighbour.
+        """
+        self.energy_gradient = self.own_energy_gradient + sum(message[0] for message in received.values())
+        own_r = self.z_r[0]
+        self.r_blocks = {}
+        self.j_blocks = {}
+        for slot, j in enumerate(self.order[1:], start=1):
+            edge = self.z_r[slot] + received[j][2]  # Z^R_ij + Z^R_ji
+            self.r_blocks[j] = -edge
+            own_r = own_r + edge
+            if self.policy.j_form == "general":
+                self.j_blocks[j] = self.z_j[slot] - received[j][1].T
+        self.r_blocks[self.index] = own_r
+        if self.policy.j_form == "general":
+            self.j_blocks[self.index] = self.z_j[0] - self.z_j[0].T
+        else:
+            self.j_blocks[self.index] = self.z_j[0, 0] * _GYRATOR.to(own_r)
+        return self.energy_gradient
+
+    def round_three(self, received: dict[int, Tensor]) -> Tensor:
+        """From ``∂H/∂x_j``: ``u_i``, the velocity rows of ``Σ_j ([J]_ij − [R]_ij) ∂H/∂x_j``."""
+        gradients = {**received, self.index: self.energy_gradient}
+        flow = torch.zeros(STATE, dtype=self.energy_gradient.dtype)
+        for j, gradient in gradients.items():
+            block = -self.r_blocks[j]
+            if j in self.j_blocks:
+                block = block + self.j_blocks[j]
+            flow = flow + block @ gradient
+        return flow[2:]
+
+
+class DistributedTeam:
+    """Runs one :class:`RobotController` per robot and routes their messages.
+
+    ``team.control(state, goal)`` returns the team's controls and, per robot, the messages
+    and floats it sent in each round of that step (:attr:`traffic`).
+    """
+
+    def __init__(self, policy: PortHamiltonianPolicy) -> None:
+        self.policy = policy
+        self.traffic: list[Traffic] = []
+
+    def control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """Shapes: state, goal ``[B, n, 4]``; output ``[B, n, 2]``."""
+        controls = [self._control_team(state[b : b + 1], goal[b : b + 1]) for b in range(state.shape[0])]
+        return torch.cat(controls)
+
+    def _control_team(self, state: Tensor, goal: Tensor) -> Tensor:
+        robots = state.shape[1]
+        graph = self.policy.task_for(robots).graph(state)
+        member, mask, weight = padded_neighbourhoods(graph)  # who hears whom (sensing, not messages)
+        neighbours = {i: [int(j) for j in member[i, 1:][mask[i, 1:]]] for i in range(robots)}
+        weights = {i: {int(j): float(w) for j, w in zip(member[i][mask[i]], weight[i][mask[i]])} for i in range(robots)}
+        robots_ = [RobotController(self.policy, i, robots) for i in range(robots)]
+        traffic = [Traffic() for _ in range(robots)]
+        x, g = state[0], goal[0]
+        # round 1: every robot broadcasts its state to its neighbours
+        inbox_one = {i: {} for i in range(robots)}
+        for i in range(robots):
+            for j in neighbours[i]:
+                inbox_one[j][i] = x[i]
+                traffic[i].send(0, [x[i]])
+        outbox_two = {i: robots_[i].round_one(x[i], g[i], inbox_one[i], weights[i]) for i in range(robots)}
+        # round 2: ∂H^(i)/∂x_j, Z^J_ij, Z^R_ij to each neighbour j
+        inbox_two = {i: {} for i in range(robots)}
+        for i in range(robots):
+            for j, message in outbox_two[i].items():
+                inbox_two[j][i] = message
+                traffic[i].send(1, list(message))
+        outbox_three = {i: robots_[i].round_two(inbox_two[i]) for i in range(robots)}
+        # round 3: ∂H/∂x_i to each neighbour
+        inbox_three = {i: {} for i in range(robots)}
+        for i in range(robots):
+            for j in neighbours[i]:
+                inbox_three[j][i] = outbox_three[i]
+                traffic[i].send(2, [outbox_three[i]])
+        controls = torch.stack([robots_[i].round_three(inbox_three[i]) for i in range(robots)])
+        self.traffic = traffic
+        return controls.unsqueeze(0)
+
+    def traffic_summary(self) -> dict[str, float]:
+        """Mean messages and floats sent per robot in the last step (all three rounds)."""
+        if not self.traffic:
+            return {"messages_per_robot": 0.0, "floats_per_robot": 0.0}
+        messages = [sum(t.messages) for t in self.traffic]
+        floats = [sum(t.floats) for t in self.traffic]
+        return {
+            "messages_per_robot": sum(messages) / len(messages),
+            "floats_per_robot": sum(floats) / len(floats),
+            "max_messages": float(max(messages)),
+            "max_floats": float(max(floats)),
+        }

@@ -1,0 +1,111 @@
+"""From a task's communication graph to padded per-ego neighbourhoods and token features
+(spec §3, "Inputs for R and J" and "Inputs for H")."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from lemurs.backbones.base import TokenSet
+from lemurs.tasks.common import Graph
+
+
+def padded_neighbourhoods(graph: Graph) -> tuple[Tensor, Tensor, Tensor]:
+    """One-hop neighbourhoods ``S_i = {i} ∪ N_i`` as padded slots, self first.
+
+    Cost is O(E): one sort of the edge list and a scatter; nothing is dense over the team.
+
+    Shapes:
+        output: member ``[N, S]`` (long), mask ``[N, S]`` (bool), weight ``[N, S]``
+        with ``N = batch * robots`` and ``S`` the largest ``|S_i|`` in the batch.
+    """
+    source, target = graph.edge_index
+    nodes = graph.num_nodes
+    device = source.device
+    # Self loop first within each ego, then the neighbours in increasing index.
+    key = target * (nodes + 1) + torch.where(source == target, 0, source + 1)
+    order = torch.argsort(key)
+    source, target, weight = source[order], target[order], graph.edge_weight[order]
+    degree = torch.bincount(target, minlength=nodes)
+    slots = int(degree.max()) if nodes else 1
+    start = torch.cumsum(degree, 0) - degree
+    slot = torch.arange(source.numel(), device=device) - start[target]
+    member = torch.arange(nodes, device=device).unsqueeze(1).repeat(1, slots)
+    member[target, slot] = source
+    mask = torch.zeros(nodes, slots, dtype=torch.bool, device=device)
+    mask[target, slot] = True
+    padded_weight = torch.zeros(nodes, slots, dtype=graph.edge_weight.dtype, device=device)
+    padded_weight[target, slot] = weight
+    if nodes and not bool((member[:, 0] == torch.arange(nodes, device=device)).all() and mask[:, 0].all()):
+        raise ValueError("the task's graph must contain a self loop for every robot (spec §1)")
+    return member, mask, padded_weight
+
+
+def expand_hops(member: Tensor, mask: Tensor, weight: Tensor, hops: int) -> tuple[Tensor, Tensor, Tensor]:
+    """k-hop neighbourhoods ``N_i^k`` from one-hop ones, by repeated composition.
+
+    Members of members are gathered (``[N, S, S]``), de-duplicated per ego with one sort,
+    and compacted, self first. ``weight`` stays the one-hop adjacency: zero for members
+    that are not direct neighbours.
+
+    Shapes:
+        input/output: ``[N, S]`` each (``S`` grows with ``hops``)
+    """
+    if hops < 1:
+        raise ValueError(f"hops must be >= 1, got {hops}")
+    one_hop_member, one_hop_weight = member, weight
+    nodes = member.shape[0]
+    ego = torch.arange(nodes, device=member.device)
+    for _ in range(hops - 1):
+        candidate = member[member].flatten(1)  # [N, S*S]
+        valid = (mask.unsqueeze(2) & mask[member]).flatten(1)
+        sentinel = nodes + 1
+        key = torch.where(valid, torch.where(candidate == ego[:, None], -1, candidate), sentinel)
+        key, _ = key.sort(dim=1)
+        keep = key != sentinel
+        keep[:, 1:] &= key[:, 1:] != key[:, :-1]
+        order = (~keep).to(torch.int8).argsort(dim=1, stable=True)
+        key, keep = key.gather(1, order), keep.gather(1, order)
+        slots = int(keep.sum(1).max())
+        key, mask = key[:, :slots], keep[:, :slots]
+        member = torch.where(mask & (key >= 0), key, ego[:, None])
+    if hops > 1:
+        # adjacency weight A_{i, member} looked up among the one-hop members
+        match = member.unsqueeze(2) == one_hop_member[ego].unsqueeze(1)  # [N, S_k, S_1]
+        weight = (match.to(one_hop_weight.dtype) * one_hop_weight.unsqueeze(1)).sum(2) * mask
+    return member, mask, weight
+
+
+def relative_states(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor) -> Tensor:
+    """R and J tokens: ``Δx_ii = x_i − x̄_i`` in slot 0, ``Δx_ij = x_i − x_j`` in the others.
+
+    Shapes:
+        state, goal: ``[B, n, 4]``; member, mask: ``[N, S]``
+        output: ``[N, S, 4]`` (padding zero)
+    """
+    flat = state.reshape(-1, state.shape[-1])
+    offset = flat.unsqueeze(1) - flat[member]
+    to_goal = (flat - goal.reshape(-1, goal.shape[-1])).unsqueeze(1)
+    is_self = torch.arange(member.shape[1], device=member.device) == 0
+    tokens = torch.where(is_self[None, :, None], to_goal, offset)
+    return tokens * mask.unsqueeze(-1).to(tokens.dtype)
+
+
+def energy_tokens(relative: Tensor, mask: Tensor, offset: float = 1e-3) -> Tensor:
+    """H tokens: ``[Δx_ii, 0, 0]`` and ``[Δx_ij, ‖Δx_ij‖^(1/4), ‖Δx_ij‖]``.
+
+    **Decision** (spec §3): both norms are smoothed, ``(‖Δx‖² + δ)^(1/8)`` and
+    ``(‖Δx‖² + δ)^(1/2)`` with ``δ = offset``, so ∇H and its derivatives stay finite when
+    two robots meet.
+
+    Shapes:
+        relative: ``[N, S, 4]``; output: ``[N, S, 6]``
+    """
+    squared = relative.pow(2).sum(-1, keepdim=True) + offset
+    norms = torch.cat([squared.pow(0.125), squared.sqrt()], dim=-1)
+    neighbour = mask.clone()
+    neighbour[:, 0] = False
+    norms = norms * neighbour.unsqueeze(-1).to(norms.dtype)
+    return torch.cat([relative, norms], dim=-1)
+
+

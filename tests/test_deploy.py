@@ -1,0 +1,53 @@
+"""The three-round distributed controller equals the centralised policy (spec §3)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import lemurs
+from lemurs.deploy import DistributedTeam
+
+
+def randomise(policy, seed):
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for parameter in policy.parameters():
+            parameter.copy_(torch.rand(parameter.shape, generator=generator) - 0.5)
+    return policy
+
+
+CASES = [
+    (task_name, robots, j_form)
+    for task_name in ("fixed_swapping", "time_varying_swapping", "flocking")
+    for robots in (4, 12, 64)
+    for j_form in ("gyrator", "general")
+    if robots < 64 or j_form == "gyrator" or task_name == "time_varying_swapping"
+]
+
+
+@pytest.mark.parametrize("task_name, robots, j_form", CASES)
+def test_distributed_equals_centralised(task_name, robots, j_form):
+    policy = randomise(lemurs.create_policy("self_attention", task_name, robots=robots, j_form=j_form), robots)
+    task = policy.task
+    state, goal = task.sample_initial(1, torch.Generator().manual_seed(robots))
+    if task_name == "flocking":  # a tighter team, so that robots have neighbours
+        state[..., :2] *= 0.5 * (robots / 4) ** -0.5
+    with torch.no_grad():
+        centralised = policy.control(state, goal)
+    team = DistributedTeam(policy)
+    distributed = team.control(state, goal)
+    assert torch.allclose(distributed, centralised, atol=1e-5)
+    summary = team.traffic_summary()
+    graph = task.graph(state)
+    degree = torch.bincount(graph.edge_index[1], minlength=robots).float() - 1  # without the self loop
+    assert summary["messages_per_robot"] == pytest.approx(3 * degree.mean().item())
+    j_floats = 16 if j_form == "general" else 0
+    assert summary["floats_per_robot"] == pytest.approx(degree.mean().item() * (4 + 4 + 16 + j_floats + 4))
+
+
+def test_deployment_refuses_two_hop_policies():
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, hops=2)
+    state, goal = policy.task.sample_initial(1)
+    with pytest.raises(ValueError, match="one-hop"):
+        DistributedTeam(policy).control(state, goal)

@@ -1,0 +1,271 @@
+"""Properties of the port-Hamiltonian head, for every registered backbone that runs any team size.
+
+A backbone registered later is picked up here automatically (spec §3: J skew, R PSD, H ≥ 0,
+passivity, locality, permutation equivariance, any team size, finite gradients).
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+import lemurs
+from lemurs.backbones import backbone_class, list_backbones
+from lemurs.head import PortHamiltonianPolicy
+from lemurs.neighbourhood import expand_hops, padded_neighbourhoods
+
+ANY_SIZE = [name for name in list_backbones() if backbone_class(name).any_team_size]
+TASKS = ["fixed_swapping", "time_varying_swapping", "flocking"]
+
+
+def randomise(policy: PortHamiltonianPolicy, seed: int) -> PortHamiltonianPolicy:
+    """Random weights, well away from the initialisation (the guarantees hold for any weights)."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for parameter in policy.parameters():
+            parameter.copy_(torch.rand(parameter.shape, generator=generator) * 2.0 - 1.0)
+    return policy
+
+
+def random_state(task, batch: int, seed: int, spread: float = 1.0):
+    generator = torch.Generator().manual_seed(seed)
+    state, goal = task.sample_initial(batch, generator)
+    state = state + spread * torch.randn(state.shape, generator=generator)
+    return state, goal
+
+
+def test_self_attention_parameter_counts():
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4)
+    counts = [sum(p.numel() for p in m.parameters()) for m in (policy.r_encoder, policy.j_encoder, policy.h_encoder)]
+    assert counts == [736, 616, 856]
+    assert policy.num_parameters() == 2208
+    assert lemurs.create_policy("lemurs", "flocking").num_parameters() == 2208  # alias
+
+
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+@pytest.mark.parametrize("task_name", TASKS)
+@pytest.mark.parametrize("j_form", ["gyrator", "general"])
+def test_structure_skew_psd_energy_passivity(backbone, task_name, j_form):
+    for robots in (4, 12):
+        policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots, j_form=j_form), seed=robots)
+        state, goal = random_state(policy.task, batch=3, seed=robots)
+        interconnection, dissipation = policy.dense_operators(state, goal)
+        assert torch.allclose(interconnection, -interconnection.transpose(1, 2), atol=1e-6)
+        assert torch.allclose(dissipation, dissipation.transpose(1, 2), atol=1e-5)
+        scale = dissipation.abs().amax(dim=(1, 2)).clamp(min=1.0)
+        eigenvalues = torch.linalg.eigvalsh(dissipation.double())
+        assert (eigenvalues.min(dim=1).values / scale >= -1e-6).all()
+        with torch.no_grad():
+            evaluation = policy.evaluate(state, goal)
+        assert (evaluation.energy >= 0).all()
+        # the pairwise operators equal the dense matrices
+        dense_flow = (interconnection - dissipation) @ evaluation.gradient.reshape(3, -1, 1)
+        assert torch.allclose(dense_flow.view_as(evaluation.flow), evaluation.flow, atol=1e-4 * float(scale.max()))
+        # passivity: ∇Hᵀ (J − R) ∇H = −∇Hᵀ R ∇H ≤ 0 along the desired flow
+        power = (evaluation.gradient * evaluation.flow).flatten(1).sum(1)
+        assert (power <= 1e-6 * evaluation.gradient.flatten(1).pow(2).sum(1).clamp(min=1)).all()
+
+
+def test_block_sparsity_follows_the_graph():
+    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", robots=8, j_form="general"), 3)
+    state, goal = random_state(policy.task, 1, 0)
+    interconnection, dissipation = policy.dense_operators(state, goal)
+    blocks_r = dissipation[0].view(8, 4, 8, 4).abs().sum((1, 3))
+    blocks_j = interconnection[0].view(8, 4, 8, 4).abs().sum((1, 3))
+    ring = torch.zeros(8, 8, dtype=torch.bool)
+    for i in range(8):
+        ring[i, [i, (i + 1) % 8, (i - 1) % 8]] = True
+    assert (blocks_r[~ring] == 0).all() and (blocks_j[~ring] == 0).all()
+    assert (blocks_r[ring] > 0).all()
+
+
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+@pytest.mark.parametrize("hops", [1, 2])
+def test_locality_fixed_ring(backbone, hops):
+    """u_0 depends only on robots within 3k hops of robot 0 on the ring."""
+    robots = 16
+    policy = randomise(lemurs.create_policy(backbone, "fixed_swapping", robots=robots, hops=hops), seed=hops)
+    state, goal = random_state(policy.task, 1, 1)
+    with torch.no_grad():
+        base = policy.control(state, goal)[0, 0]
+        reach = 3 * hops
+        ring_distance = lambda j: min(j, robots - j)  # noqa: E731
+        far = [j for j in range(robots) if ring_distance(j) > reach]
+        near = [j for j in range(1, robots) if ring_distance(j) == reach]
+        moved = state.clone()
+        moved[0, far] += torch.randn(len(far), 4) * 5.0
+        assert (policy.control(moved, goal)[0, 0] - base).abs().max() <= 1e-7
+        # and it does depend on the robots exactly 3k hops away (the test can fail)
+        moved = state.clone()
+        moved[0, near] += torch.randn(len(near), 4)
+        assert (policy.control(moved, goal)[0, 0] - base).abs().max() > 1e-6
+
+
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+@pytest.mark.parametrize("task_name", ["time_varying_swapping", "flocking"])
+def test_locality_time_varying(backbone, task_name):
+    """A robot far from robot 0's neighbourhood can move anywhere far without changing u_0."""
+    policy = randomise(lemurs.create_policy(backbone, task_name, robots=12), seed=5)
+    generator = torch.Generator().manual_seed(0)
+    positions = torch.rand(1, 12, 2, generator=generator) * 40.0  # sparse: mostly isolated robots
+    positions[0, 0] = torch.tensor([0.0, 0.0])
+    positions[0, 1] = torch.tensor([0.5, 0.0])  # one neighbour of robot 0
+    positions[0, 2:, 0] += 10.0
+    state = torch.cat([positions, torch.randn(1, 12, 2, generator=generator)], dim=-1)
+    goal = torch.zeros_like(state)
+    with torch.no_grad():
+        base = policy.control(state, goal)[0, 0]
+        moved = state.clone()
+        moved[0, 5, :2] += torch.tensor([30.0, -7.0])
+        moved[0, 5, 2:] += 3.0
+        assert (policy.control(moved, goal)[0, 0] - base).abs().max() <= 1e-7
+        moved = state.clone()
+        moved[0, 1, 2:] += 1.0  # the neighbour's velocity matters
+        assert (policy.control(moved, goal)[0, 0] - base).abs().max() > 1e-6
+
+
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+@pytest.mark.parametrize("task_name", TASKS)
+def test_permutation_equivariance(backbone, task_name):
+    robots = 8
+    policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots), seed=11)
+    state, goal = random_state(policy.task, 2, 3)
+    if task_name == "fixed_swapping":  # relabellings that keep the ring: rotation and reflection
+        permutations = [torch.roll(torch.arange(robots), 3), torch.flip(torch.arange(robots), [0])]
+    else:
+        permutations = [torch.randperm(robots, generator=torch.Generator().manual_seed(0))]
+    with torch.no_grad():
+        control = policy.control(state, goal)
+        for permutation in permutations:
+            permuted = policy.control(state[:, permutation], goal[:, permutation])
+            assert torch.allclose(permuted, control[:, permutation], atol=1e-5)
+
+
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+def test_same_weights_any_team_size_and_finite_gradients(backbone):
+    policy = lemurs.create_policy(backbone, "time_varying_swapping", robots=4)
+    for robots in (4, 12, 64):
+        task = policy.task_for(robots)
+        state, goal = task.sample_initial(2, torch.Generator().manual_seed(robots))
+        trajectory = policy.rollout(state, goal, steps=3)
+        assert trajectory.shape == (4, 2, robots, 4)
+        loss = trajectory.pow(2).mean()
+        policy.zero_grad()
+        loss.backward()
+        for name, parameter in policy.named_parameters():
+            assert parameter.grad is not None and torch.isfinite(parameter.grad).all(), name
+
+
+def test_two_hop_neighbourhoods_match_graph_powers():
+    task = lemurs.create_task("time_varying_swapping", robots=12)
+    state, _ = random_state(task, 2, 7, spread=2.0)
+    graph = task.graph(state)
+    member, mask, weight = padded_neighbourhoods(graph)
+    member2, mask2, _ = expand_hops(member, mask, weight, 2)
+    nodes = graph.num_nodes
+    adjacency = torch.zeros(nodes, nodes)
+    adjacency[graph.edge_index[1], graph.edge_index[0]] = 1.0
+    reach = (adjacency @ adjacency) > 0
+    found = torch.zeros(nodes, nodes, dtype=torch.bool)
+    rows = torch.arange(nodes)[:, None].expand_as(member2)
+    found[rows[mask2], member2[mask2]] = True
+    assert torch.equal(found, reach)
+    assert torch.equal(member2[:, 0], torch.arange(nodes))  # self first
+    assert mask2.sum() == reach.sum()  # no duplicates
+
+
+def test_rollout_is_euler_of_the_robot_dynamics_and_policy():
+    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", robots=4), 2)
+    state, goal = random_state(policy.task, 2, 0)
+    with torch.no_grad():
+        trajectory = policy.rollout(state, goal, steps=5)
+        x = state
+        for step in range(5):
+            u = policy.control(x, goal)
+            x = x + policy.task.step * torch.cat([x[..., 2:], u], dim=-1)
+            assert torch.allclose(trajectory[step + 1], x, atol=1e-5)
+
+
+def test_desired_flow_dynamics_and_matching_error():
+    robots_policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", robots=4), 4)
+    desired_policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, dynamics="desired")
+    desired_policy.load_state_dict(robots_policy.state_dict())
+    state, goal = random_state(robots_policy.task, 2, 1)
+    with torch.no_grad():
+        flow = desired_policy.evaluate(state, goal).flow
+        assert torch.allclose(desired_policy.vector_field(state, goal), flow)
+        executed = robots_policy.vector_field(state, goal)
+        assert torch.allclose(executed[..., 2:], flow[..., 2:])
+        assert torch.allclose(executed[..., :2], state[..., 2:])
+        mismatch = robots_policy.matching_error(state, goal)
+        assert torch.allclose(mismatch, (flow[..., :2] - state[..., 2:]).norm(dim=-1))
+        assert mismatch.shape == (2, 4) and (mismatch > 0).any()
+
+
+def test_energy_decreases_along_the_desired_flow():
+    policy = randomise(lemurs.create_policy("self_attention", "flocking", robots=6, dynamics="desired"), 9)
+    state, goal = random_state(policy.task, 2, 2)
+    with torch.no_grad():
+        trajectory = policy.rollout(state, goal, steps=40, step=1e-3, solver="rk4")
+        energy = torch.stack([policy.energy(x, goal) for x in trajectory])
+    assert (energy[1:] <= energy[:-1] + 1e-4 * energy[:-1].abs()).all()
+
+
+@pytest.mark.parametrize("solver", ["midpoint", "rk4", "dopri5"])
+def test_other_solvers_run(solver):
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, solver=solver)
+    state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))
+    trajectory = policy.rollout(state, goal, steps=3)
+    assert trajectory.shape == (4, 2, 4, 4) and torch.isfinite(trajectory).all()
+    trajectory.pow(2).mean().backward()
+
+
+def test_adjoint_gradients_match_backpropagation():
+    torch.manual_seed(0)
+    direct = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, solver="rk4")
+    adjoint = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, solver="rk4", adjoint=True)
+    adjoint.load_state_dict(direct.state_dict())
+    state, goal = direct.task.sample_initial(3, torch.Generator().manual_seed(1))
+    gradients = []
+    for policy in (direct, adjoint):
+        loss = policy.rollout(state, goal, steps=4).pow(2).mean()
+        grads = torch.autograd.grad(loss, list(policy.parameters()))
+        gradients.append(torch.cat([g.flatten() for g in grads]))
+    cosine = torch.nn.functional.cosine_similarity(gradients[0], gradients[1], dim=0)
+    assert cosine > 0.999
+    assert torch.allclose(gradients[0], gradients[1], rtol=0.05, atol=1e-4 * float(gradients[0].abs().max()))
+
+
+def test_no_grad_and_inference_mode():
+    policy = lemurs.create_policy("self_attention", "time_varying_swapping", robots=4)
+    state, goal = policy.task.sample_initial(2)
+    with torch.no_grad():
+        trajectory = policy.rollout(state, goal, steps=3)
+    assert not trajectory.requires_grad
+    with torch.inference_mode(), pytest.raises(RuntimeError, match="inference_mode"):
+        policy.control(state, goal)
+
+
+def test_bad_options_are_clear_errors():
+    with pytest.raises(KeyError, match="valid backbones: .*self_attention"):
+        lemurs.create_policy("transformerz", "fixed_swapping")
+    with pytest.raises(KeyError, match="valid tasks: .*flocking"):
+        lemurs.create_policy("self_attention", "swap")
+    with pytest.raises(ValueError, match="valid choices: gyrator, general"):
+        lemurs.create_policy("self_attention", "fixed_swapping", j_form="full")
+    with pytest.raises(ValueError, match="valid choices: euler"):
+        lemurs.create_policy("self_attention", "fixed_swapping", solver="heun3")
+    with pytest.raises(ValueError, match="valid choices: robots, desired"):
+        lemurs.create_policy("self_attention", "fixed_swapping", dynamics="open")
+    policy = lemurs.create_policy("self_attention", "fixed_swapping")
+    with pytest.raises(ValueError, match=r"\[batch, robots, 4\]"):
+        policy.control(torch.zeros(2, 4, 3), torch.zeros(2, 4, 3))
+
+
+def test_config_rebuilds_the_policy():
+    policy = lemurs.create_policy("self_attention", "flocking", robots=6, j_form="general", hops=2)
+    rebuilt = lemurs.create_policy(**policy.config)
+    rebuilt.load_state_dict(policy.state_dict())
+    state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        assert torch.equal(rebuilt.control(state, goal), policy.control(state, goal))
