@@ -39,7 +39,7 @@ def backbone_class(name: str) -> type[Backbone]:
 
 
 # Built-in backbones register themselves on import.
-from . import self_attention  # noqa: E402,F401
+from . import gnn, gnnsa, graph_transformer, message_passing, mlp, self_attention  # noqa: E402,F401
 
 __all__ = [
     "BACKBONES",

@@ -670,7 +670,7 @@ def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     return trajectory, goal
 
 
-def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 22) -> Tensor:
+def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 18) -> Tensor:
     """Smallest distance between two robots of the same team over time, per team.
 
     All n(n − 1)/2 pairs (O(n²) per sample: for metrics, not for the ODE hot path), in

@@ -1,0 +1,112 @@
+"""The GNNSA baseline of the paper (Sec. Results, Appendix; spec §3 "Baselines")."""
+
+from __future__ import annotations
+
+from torch import Tensor
+
+from . import register_backbone
+from .base import TokenSet
+from .gnn import GNN
+from .self_attention import SelfAttentionLayer
+
+#: Token features the attention reads: the relative state ``Δx`` (the first 4 features of
+#: both the R/J tokens and the H tokens, spec §3).
+ATTENTION_IN_FEATURES = 4
+#: Width of the attention's queries, keys and values (paper Appendix: 8).
+ATTENTION_FEATURES = 8
+
+
+@register_backbone("gnnsa")
+class GNNSA(GNN):
+    r"""The GNN filter with a graph shift weighted by one self-attention layer.
+
+    .. math::
+        w_i = \mathrm{SA}(X_i)_{\text{self}} \in \mathbb{R}^{n^2},\qquad
+        \tilde S_i = S_i \odot \operatorname{reshape}(w_i, n, n),\qquad
+        Y_i = \alpha\big(W \operatorname{vec}(\tilde S_i X_i)\big)
+
+    with ``S_i`` the ego's graph shift (:func:`~lemurs.backbones.gnn.relative_graph_shift`)
+    and ``SA`` one :class:`~lemurs.backbones.self_attention.SelfAttentionLayer` over the
+    4 state features of the ego's tokens: ``Q, K, V = A_{Q,K,V} Δx`` (three 8 × 4
+    matrices), the attention map ``softmax(β(Q)ᵀβ(K)/sqrt(|S_i|))`` masked to the tokens
+    of ``S_i``, and the output matrix ``A_Z`` (8 → n², the paper's 8 × 16 at n = 4).
+
+    **Decision** (how V and the 8 × 16 matrix enter): the ego's self token attends to its
+    neighbourhood, mixing the squashed values ``β(V)``; ``A_Z`` maps that 8-vector to the
+    ``n × n`` weights of the ego's own shift, one per (slot, slot) pair, so the attention
+    decides how strongly each edge of ``S_i`` carries its tokens. The weights multiply
+    ``S_i`` entrywise, so ``S̃_i`` keeps the graph's sparsity. At n = 4 this is
+    ``3·(8·4) + 8·16 = 224`` parameters, giving the paper's 4672 for the policy.
+
+    **Decision** (sharing): the paper counts the 224 attention parameters once, so one
+    attention layer weights the shift of all three encoders (R, J and H, which see the
+    same ``Δx``). Each instance builds its own layer, so a lone GNNSA works; the policy
+    then calls :meth:`tie_roles`, after which the R instance owns the layer (a registered
+    submodule, in its ``state_dict``, trained through all three) and the J and H instances
+    hold a plain, unregistered reference to it (not in their ``parameters()`` or
+    ``state_dict``, so nothing is counted or saved twice). Ownership lives in the modules
+    themselves: no global table, no factory keyed on the policy, and ``deepcopy``,
+    pickling and ``.to(device)`` keep the sharing.
+
+    Args:
+        in_features: ``F``, features per token (4 for R and J, 6 for H).
+        out_features: ``D``, encodings per token (16 for R and the general J, 25 for H).
+        team_size: ``n``, the team size the weights are built for (required).
+
+    Shapes:
+        input: :class:`TokenSet` with features ``[N, S, F]`` of whole teams of ``n`` robots
+        output: ``[N, S, D]``
+    """
+
+    def __init__(self, in_features: int, out_features: int, *, role: str = "R", team_size: int | None = None) -> None:
+        if in_features < ATTENTION_IN_FEATURES:
+            raise ValueError(
+                f"backbone 'gnnsa' attends over the {ATTENTION_IN_FEATURES} relative-state features of each "
+                f"token and needs in_features >= {ATTENTION_IN_FEATURES}, got {in_features}"
+            )
+        super().__init__(in_features, out_features, role=role, team_size=team_size)
+        self.attention = SelfAttentionLayer(ATTENTION_IN_FEATURES, ATTENTION_FEATURES, self.team_size**2)
+
+    @classmethod
+    def tie_roles(cls, r_encoder: "GNNSA", j_encoder: "GNNSA", h_encoder: "GNNSA") -> None:
+        """Make the R instance's attention layer the one all three instances use.
+
+        The J and H instances drop their own layer and keep an unregistered reference to
+        the R instance's. Idempotent. The instances must be built for the same team size.
+        """
+        for other in (j_encoder, h_encoder):
+            if not isinstance(other, GNNSA) or not isinstance(r_encoder, GNNSA):
+                raise TypeError(f"tie_roles expects three GNNSA instances, got {type(r_encoder).__name__} and {type(other).__name__}")
+            if other.team_size != r_encoder.team_size:
+                raise ValueError(
+                    f"cannot share attention between GNNSA instances built for {r_encoder.team_size} "
+                    f"and {other.team_size} robots"
+                )
+            if other is r_encoder:
+                continue
+            if "attention" in other._modules:
+                del other._modules["attention"]
+            # A plain attribute, not a submodule: the parameters stay the R instance's only.
+            other.__dict__["attention"] = r_encoder.attention
+
+    @property
+    def owns_attention(self) -> bool:
+        """True where the attention layer is this instance's own (registered) submodule."""
+        return "attention" in self._modules
+
+    def reset_parameters(self) -> None:
+        """Redraw this instance's weights; a borrowed attention layer is left to its owner."""
+        super().reset_parameters()
+        if "attention" in self._modules:
+            self._modules["attention"].reset_parameters()
+
+    def shift(self, tokens: TokenSet) -> Tensor:
+        """The attention-weighted graph shift ``S̃_i``, ``[N, n, n]``."""
+        robots = self.team_size
+        state = tokens.features[..., :ATTENTION_IN_FEATURES]
+        weights = self.attention(state, tokens.mask)[:, 0]  # the ego's self token, [N, n²]
+        return super().shift(tokens) * weights.view(-1, robots, robots)
+
+    def extra_repr(self) -> str:
+        shared = "" if self.owns_attention else ", attention shared with the R instance"
+        return super().extra_repr() + shared

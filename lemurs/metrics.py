@@ -1,0 +1,292 @@
+"""Metrics of closed-loop rollouts: learned policy against expert (spec §4, "Evaluation").
+
+Every function works on a batch of trials at once, time first, and returns one value per
+trial; :func:`summarise` turns those into mean ± std. Nothing here is O(n²) in memory over a
+whole trajectory: the pairwise metrics run over chunks of teams and time steps of bounded
+size.
+
+Conventions:
+
+* a trajectory is ``[samples, trials, robots, 4]`` (position x, y, velocity x, y), its first
+  sample the start, as returned by ``policy.rollout`` and ``task.simulate_expert``;
+* a goal is ``[trials, robots, 4]`` (goal position, zero velocity); flocking's goal is the
+  origin at rest for every robot.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Sequence
+
+import torch
+from torch import Tensor
+
+#: Default distance (m) below which two robots count as a close pair ("collision").
+#: The robots are points; 0.1 m is a safety margin of the order of a small robot's radius.
+DEFAULT_COLLISION_DISTANCE = 0.1
+#: Default tolerance (m) of :func:`goal_reached`.
+DEFAULT_GOAL_TOLERANCE = 0.2
+#: Default relative tolerance of :func:`energy_nonincreasing_fraction` (float32 round-off).
+DEFAULT_ENERGY_TOLERANCE = 1e-5
+#: Pairwise distances held at once by :func:`proximity` (about 16 MiB of float32).
+DEFAULT_MAX_ELEMENTS = 1 << 22
+GOAL_REFERENCES = ("auto", "robot", "centroid")
+
+
+def _check_trajectory(trajectory: Tensor, name: str = "trajectory") -> None:
+    if trajectory.dim() != 4 or trajectory.shape[-1] != 4:
+        raise ValueError(f"{name} must be [samples, trials, robots, 4], got {list(trajectory.shape)}")
+
+
+def _check_goal(trajectory: Tensor, goal: Tensor) -> None:
+    if goal.shape != trajectory.shape[1:]:
+        raise ValueError(
+            f"goal must be [trials, robots, 4] = {list(trajectory.shape[1:])}, got {list(goal.shape)}"
+        )
+
+
+def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, include_start: bool = False) -> Tensor:
+    """Test loss of the learned rollout against the expert's, per trial (spec §4, paper Eq. (loss_function)).
+
+    ``ℓ = (1/K) Σ_{r=1}^{K} Σ_i ‖x_i(rT) − x̄_i(rT)‖²``, divided by ``n`` when ``per_robot``
+    (the paper's scalability plot normalises the test loss by the team size).
+
+    **Decision**: the average runs over the ``K`` predicted samples ``r = 1 … K``; the start
+    (``r = 0``) is shared by construction and adds zero error. ``include_start=True``
+    averages over all ``K + 1`` samples instead.
+
+    Shapes:
+        learned, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
+    """
+    _check_trajectory(learned, "learned")
+    if expert.shape != learned.shape:
+        raise ValueError(f"expert must have the learned trajectory's shape {list(learned.shape)}, got {list(expert.shape)}")
+    if learned.shape[0] < 2 and not include_start:
+        raise ValueError("trajectory_loss needs at least one step after the start (samples >= 2)")
+    error = (learned - expert).pow(2)
+    if not include_start:
+        error = error[1:]
+    loss = error.sum(dim=(2, 3)).mean(dim=0)
+    return loss / learned.shape[2] if per_robot else loss
+
+
+def final_goal_distance(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
+    """Distance of every robot's final position to its goal position, mean and max over robots.
+
+    ``d_i = ‖p_i(K) − p̄_i‖``. For flocking ``p̄_i`` is the origin, so this is the distance
+    of each robot to the origin (which the flock's spacing keeps away from zero).
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
+        output: ``(mean, max)``, ``[trials]`` each
+    """
+    _check_trajectory(trajectory)
+    _check_goal(trajectory, goal)
+    distance = torch.linalg.vector_norm(trajectory[-1, ..., :2] - goal[..., :2], dim=-1)
+    return distance.mean(dim=-1), distance.amax(dim=-1)
+
+
+def shared_goal(goal: Tensor) -> bool:
+    """Whether every robot of every team has the same goal position (a team goal, as in flocking)."""
+    positions = goal[..., :2]
+    return bool(torch.all(positions == positions[:, :1]))
+
+
+def resolve_goal_reference(goal_reference: str, goal: Tensor) -> str:
+    """``"robot"`` or ``"centroid"`` for ``goal_reference`` in :data:`GOAL_REFERENCES`.
+
+    ``"auto"`` picks ``"centroid"`` when all robots of a team share one goal position
+    (flocking: the origin; robots that keep their spacing cannot all sit on it) and
+    ``"robot"`` otherwise (swapping: one goal slot per robot).
+    """
+    if goal_reference not in GOAL_REFERENCES:
+        raise ValueError(f"unknown goal reference {goal_reference!r}; valid choices: {', '.join(GOAL_REFERENCES)}")
+    if goal_reference == "auto":
+        return "centroid" if shared_goal(goal) else "robot"
+    return goal_reference
+
+
+def goal_reached(trajectory: Tensor, goal: Tensor, tolerance: float = DEFAULT_GOAL_TOLERANCE, reference: str = "robot") -> Tensor:
+    """Whether a trial ends at its goal, per trial.
+
+    * ``reference="robot"``: every robot ends within ``tolerance`` of its own goal,
+      ``max_i ‖p_i(K) − p̄_i‖ ≤ tolerance``;
+    * ``reference="centroid"``: the team's centroid ends within ``tolerance`` of the goals'
+      centroid, ``‖mean_i p_i(K) − mean_i p̄_i‖ ≤ tolerance`` (a shared goal such as
+      flocking's origin).
+
+    A trial with a non-finite final state has not reached its goal.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``; output: ``[trials]`` bool
+    """
+    _check_trajectory(trajectory)
+    _check_goal(trajectory, goal)
+    if not (isinstance(tolerance, (int, float)) and tolerance >= 0):
+        raise ValueError(f"goal tolerance must be a non-negative number of metres, got {tolerance!r}")
+    final = trajectory[-1, ..., :2]
+    if reference == "robot":
+        distance = torch.linalg.vector_norm(final - goal[..., :2], dim=-1).amax(dim=-1)
+    elif reference == "centroid":
+        distance = torch.linalg.vector_norm(final.mean(dim=1) - goal[..., :2].mean(dim=1), dim=-1)
+    else:
+        raise ValueError(f"unknown goal reference {reference!r}; valid choices: robot, centroid")
+    return distance <= tolerance  # NaN compares False
+
+
+def proximity(
+    trajectory: Tensor,
+    collision_distance: float = DEFAULT_COLLISION_DISTANCE,
+    max_elements: int = DEFAULT_MAX_ELEMENTS,
+) -> tuple[Tensor, Tensor]:
+    """Minimum inter-robot distance and number of close pairs over a rollout, per trial.
+
+    * minimum distance: ``min_{t, i ≠ j} ‖p_i(t) − p_j(t)‖`` over every sample;
+    * close pairs: the number of unordered pairs ``{i, j}`` that come closer than
+      ``collision_distance`` (strictly) at least once during the rollout (a pair that
+      approaches twice counts once).
+
+    Pairwise distances are formed for chunks of trials and time steps holding at most about
+    ``max_elements`` entries, so memory stays bounded for any horizon (and for large teams
+    up to ``n² ≤ max_elements``). A trial with a non-finite position gets a NaN minimum.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; output: ``([trials], [trials] long)``
+    """
+    _check_trajectory(trajectory)
+    if not (isinstance(collision_distance, (int, float)) and collision_distance >= 0):
+        raise ValueError(f"collision distance must be a non-negative number of metres, got {collision_distance!r}")
+    samples, trials, robots, _ = trajectory.shape
+    minimum = trajectory.new_full((trials,), float("inf"))
+    pairs = torch.zeros(trials, dtype=torch.long, device=trajectory.device)
+    if robots < 2 or samples == 0:
+        return minimum, pairs
+    positions = trajectory[..., :2]
+    # keep each unordered pair once (i < j)
+    upper = torch.ones(robots, robots, dtype=torch.bool, device=trajectory.device).triu(diagonal=1)
+    threshold = float(collision_distance) ** 2
+    square = robots * robots
+    trial_chunk = max(1, min(trials, max_elements // square))
+    time_chunk = max(1, max_elements // (trial_chunk * square))
+    for b0 in range(0, trials, trial_chunk):
+        b1 = min(trials, b0 + trial_chunk)
+        best = minimum[b0:b1]
+        close = torch.zeros(b1 - b0, robots, robots, dtype=torch.bool, device=trajectory.device)
+        for t0 in range(0, samples, time_chunk):
+            chunk = positions[t0 : t0 + time_chunk, b0:b1]  # [t, b, n, 2]
+            squared = (chunk.unsqueeze(-2) - chunk.unsqueeze(-3)).pow(2).sum(-1)  # [t, b, n, n]
+            squared = squared.masked_fill(~upper, float("inf"))
+            best = torch.minimum(best, squared.amin(dim=(0, 2, 3)))  # NaN propagates
+            close |= (squared < threshold).any(dim=0)
+        minimum[b0:b1] = best
+        pairs[b0:b1] = close.sum(dim=(1, 2))
+    return minimum.sqrt(), pairs
+
+
+def energy_nonincreasing_fraction(energy: Tensor, tolerance: float = DEFAULT_ENERGY_TOLERANCE) -> Tensor:
+    """Fraction of the rollout's steps along which the learned energy ``H`` does not increase.
+
+    Step ``t → t + 1`` counts as non-increasing when ``H(t+1) − H(t) ≤ tolerance · |H(t)|``
+    (a relative allowance for float32 round-off; 0 demands exact monotonicity). Along the
+    desired flow ``dH/dt = −∇Hᵀ R ∇H ≤ 0`` (spec §3); along the executed robot dynamics the
+    matching-condition residual and the Euler step can make it rise, which this shows.
+    A non-finite energy counts as an increase.
+
+    Shapes:
+        energy: ``[samples, trials]``; output: ``[trials]`` (NaN for fewer than 2 samples)
+    """
+    if energy.dim() != 2:
+        raise ValueError(f"energy must be [samples, trials], got {list(energy.shape)}")
+    if energy.shape[0] < 2:
+        return energy.new_full((energy.shape[1],), float("nan"))
+    if not tolerance >= 0:
+        raise ValueError(f"energy tolerance must be non-negative, got {tolerance!r}")
+    change = energy[1:] - energy[:-1]
+    nonincreasing = change <= tolerance * energy[:-1].abs()
+    return nonincreasing.to(energy.dtype).mean(dim=0)
+
+
+def along_trajectory(
+    function: Callable[[Tensor, Tensor], Tensor],
+    trajectory: Tensor,
+    goal: Tensor,
+    max_states: int = 1 << 14,
+) -> Tensor:
+    """Apply ``function(state [B', n, 4], goal [B', n, 4]) -> [B', ...]`` to every sample.
+
+    The samples are stacked into the batch axis in chunks of about ``max_states`` robot
+    states, so a policy evaluates a whole rollout in a few batched calls.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
+        output: ``[samples, trials, ...]``
+    """
+    _check_trajectory(trajectory)
+    _check_goal(trajectory, goal)
+    samples, trials, robots, _ = trajectory.shape
+    chunk = max(1, max_states // max(1, trials * robots))
+    outputs = []
+    for t0 in range(0, samples, chunk):
+        part = trajectory[t0 : t0 + chunk]
+        steps = part.shape[0]
+        flat = part.reshape(steps * trials, robots, 4)
+        goals = goal.unsqueeze(0).expand(steps, -1, -1, -1).reshape(steps * trials, robots, 4)
+        value = function(flat, goals)
+        outputs.append(value.reshape(steps, trials, *value.shape[1:]))
+    return torch.cat(outputs)
+
+
+def policy_energy_and_matching(policy: Any, trajectory: Tensor, goal: Tensor, max_states: int = 1 << 14) -> tuple[Tensor, Tensor]:
+    """The learned energy ``H_θ`` and the matching residual along a rollout, in one pass.
+
+    Uses :meth:`PortHamiltonianPolicy.evaluate` once per chunk: its ``energy`` is
+    ``policy.energy`` and ``‖flow_p − v‖`` is ``policy.matching_error``
+    (``‖[(J − R)∇H]_p − v‖`` per robot, spec §3). Non-finite states give NaN.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
+        output: energy ``[samples, trials]``, matching residual ``[samples, trials, robots]``
+    """
+    robots = trajectory.shape[2]
+
+    def both(state: Tensor, goals: Tensor) -> Tensor:
+        finite = torch.isfinite(state).all(dim=(1, 2))
+        result = state.new_full((state.shape[0], robots + 1), float("nan"))
+        if bool(finite.any()):
+            safe = state[finite]
+            evaluation = policy.evaluate(safe, goals[finite])
+            residual = torch.linalg.vector_norm(evaluation.flow[..., :2] - safe[..., 2:], dim=-1)
+            result[finite] = torch.cat([evaluation.energy.unsqueeze(-1), residual], dim=-1).to(result.dtype)
+        return result
+
+    with torch.no_grad():
+        values = along_trajectory(both, trajectory, goal, max_states)
+    return values[..., 0], values[..., 1:]
+
+
+def summarise(values: Tensor | Sequence[float]) -> dict[str, Any]:
+    """Mean ± std (and min, max) over the finite values; ``count`` finite of ``total``.
+
+    The std is the sample standard deviation (``n − 1``), 0 for a single value; all
+    statistics are ``None`` when no value is finite.
+    """
+    values = torch.as_tensor(values, dtype=torch.float64).flatten()
+    finite = values[torch.isfinite(values)]
+    total, count = values.numel(), finite.numel()
+    if count == 0:
+        return {"mean": None, "std": None, "min": None, "max": None, "count": 0, "total": total}
+    std = float(finite.std()) if count > 1 else 0.0
+    return {
+        "mean": float(finite.mean()),
+        "std": std,
+        "min": float(finite.min()),
+        "max": float(finite.max()),
+        "count": count,
+        "total": total,
+    }
+
+
+def finite_or_none(value: float) -> float | None:
+    """``value`` as a float, or ``None`` when it is NaN or infinite (for strict JSON)."""
+    value = float(value)
+    return value if math.isfinite(value) else None
