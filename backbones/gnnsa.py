@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from . import register_backbone
@@ -14,6 +16,24 @@ from .self_attention import SelfAttentionLayer
 ATTENTION_IN_FEATURES = 4
 #: Width of the attention's queries, keys and values (paper Appendix: 8).
 ATTENTION_FEATURES = 8
+
+
+def self_token_attention(layer: SelfAttentionLayer, features: Tensor, mask: Tensor) -> Tensor:
+    """The self token's row of ``layer(features, mask)``, without the other rows.
+
+    ``q_0 = β(A_Q x_0)``, ``a = softmax_s(q_0ᵀ β(A_K x_s) / sqrt(|S_i|))`` over the real
+    tokens, ``y = α(A_Z γ(Σ_s a_s β(A_V x_s)))`` (paper Eqs. (selfattention), the layer's
+    own parameters).
+
+    Shapes:
+        features: ``[N, S, h]``; mask: ``[N, S]``; output: ``[N, d]``
+    """
+    query, key, value = torch.sigmoid(layer.query_key_value(features)).chunk(3, dim=-1)
+    count = mask.sum(dim=1, keepdim=True).clamp(min=1).to(features.dtype)
+    scores = (query[:, :1] * key).sum(-1) / count.sqrt()  # [N, S]
+    weights = torch.softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
+    mixed = F.silu((weights.unsqueeze(-1) * value).sum(1))
+    return F.silu(layer.output(mixed))
 
 
 @register_backbone("gnnsa")
@@ -36,17 +56,20 @@ class GNNSA(GNN):
     ``n × n`` weights of the ego's own shift, one per (slot, slot) pair, so the attention
     decides how strongly each edge of ``S_i`` carries its tokens. The weights multiply
     ``S_i`` entrywise, so ``S̃_i`` keeps the graph's sparsity. At n = 4 this is
-    ``3·(8·4) + 8·16 = 224`` parameters, giving the paper's 4672 for the policy.
+    ``3·(8·4) + 8·16 = 224`` parameters, giving the paper's 4672 for the policy; like the
+    baseline's own layer, ``A_Z`` is sized by the team (n = 8: ``96 + 8·64 = 608``). The
+    layer's weights start at PyTorch's default (as the self-attention encoder's), the
+    filter ``W`` as the MLP's.
 
     **Decision** (sharing): the paper counts the 224 attention parameters once, so one
     attention layer weights the shift of all three encoders (R, J and H, which see the
-    same ``Δx``). Each instance builds its own layer, so a lone GNNSA works; the policy
-    then calls :meth:`tie_roles`, after which the R instance owns the layer (a registered
-    submodule, in its ``state_dict``, trained through all three) and the J and H instances
-    hold a plain, unregistered reference to it (not in their ``parameters()`` or
-    ``state_dict``, so nothing is counted or saved twice). Ownership lives in the modules
-    themselves: no global table, no factory keyed on the policy, and ``deepcopy``,
-    pickling and ``.to(device)`` keep the sharing.
+    same ``Δx``). Each instance builds its own layer, so a lone GNNSA works; once the three
+    instances of a policy exist, :meth:`tie_roles` makes the R instance the owner of the
+    layer (a registered submodule, in its ``state_dict``, trained through all three) and
+    gives the J and H instances a plain, unregistered reference to it (not in their
+    ``parameters()`` or ``state_dict``, so nothing is counted or saved twice). Ownership
+    lives in the modules themselves: no global table, no factory keyed on the policy, and
+    ``deepcopy``, ``load_state_dict`` and ``.to(device)`` keep the sharing.
 
     Args:
         in_features: ``F``, features per token (4 for R and J, 6 for H).
@@ -74,14 +97,17 @@ class GNNSA(GNN):
         The J and H instances drop their own layer and keep an unregistered reference to
         the R instance's. Idempotent. The instances must be built for the same team size.
         """
+        encoders = (r_encoder, j_encoder, h_encoder)
+        for encoder in encoders:
+            if not isinstance(encoder, GNNSA):
+                raise TypeError(f"tie_roles expects three GNNSA instances, got a {type(encoder).__name__}")
+        if len({encoder.team_size for encoder in encoders}) > 1:
+            sizes = [encoder.team_size for encoder in encoders]
+            raise ValueError(
+                f"cannot share one attention layer between GNNSA instances built for teams of "
+                f"{sizes[0]}, {sizes[1]} and {sizes[2]} robots"
+            )
         for other in (j_encoder, h_encoder):
-            if not isinstance(other, GNNSA) or not isinstance(r_encoder, GNNSA):
-                raise TypeError(f"tie_roles expects three GNNSA instances, got {type(r_encoder).__name__} and {type(other).__name__}")
-            if other.team_size != r_encoder.team_size:
-                raise ValueError(
-                    f"cannot share attention between GNNSA instances built for {r_encoder.team_size} "
-                    f"and {other.team_size} robots"
-                )
             if other is r_encoder:
                 continue
             if "attention" in other._modules:
@@ -104,7 +130,7 @@ class GNNSA(GNN):
         """The attention-weighted graph shift ``S̃_i``, ``[N, n, n]``."""
         robots = self.team_size
         state = tokens.features[..., :ATTENTION_IN_FEATURES]
-        weights = self.attention(state, tokens.mask)[:, 0]  # the ego's self token, [N, n²]
+        weights = self_token_attention(self.attention, state, tokens.mask)  # [N, n²]
         return super().shift(tokens) * weights.view(-1, robots, robots)
 
     def extra_repr(self) -> str:

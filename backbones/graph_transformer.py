@@ -106,7 +106,7 @@ class GraphTransformer(Backbone):
         role: str = "R",
         team_size: int | None = None,
         hidden_features: int = 8,
-        heads: int = 2,
+        heads: int = 1,
         layers: int = 2,
         pattern: str = "complete",
     ) -> None:

@@ -48,15 +48,18 @@ def place_in_team_slots(features: Tensor, slots: Tensor, robots: int) -> Tensor:
     return placed[:, :robots]
 
 
-def gather_from_team_slots(encoded: Tensor, slots: Tensor, mask: Tensor) -> Tensor:
+def gather_from_team_slots(encoded: Tensor, slots: Tensor) -> Tensor:
     """The inverse of :func:`place_in_team_slots`: each token takes its slot's encoding.
 
+    Padding tokens (slot ``n``) take the encoding of slot ``n − 1``: the head ignores
+    padding encodings.
+
     Shapes:
-        encoded: ``[N, n, D]``; slots, mask: ``[N, S]``
-        output: ``[N, S, D]`` (padding rows zero)
+        encoded: ``[N, n, D]``; slots: ``[N, S]`` from :func:`team_slots`
+        output: ``[N, S, D]``
     """
     index = slots.clamp(max=encoded.shape[1] - 1).unsqueeze(-1).expand(-1, -1, encoded.shape[-1])
-    return encoded.gather(1, index) * mask.unsqueeze(-1).to(encoded.dtype)
+    return encoded.gather(1, index)
 
 
 def check_team_size_argument(name: str, team_size: int | None) -> int:
@@ -103,8 +106,8 @@ class MLP(Backbone):
         team_size: ``n``, the team size the weights are built for (required).
 
     Shapes:
-        input: :class:`TokenSet` with features ``[N, S, F]`` of whole teams of ``n`` robots
-        output: ``[N, S, D]``
+        input: :class:`TokenSet` with features ``[N, S, F]`` of teams of ``n`` robots
+        output: ``[N, S, D]`` (padding rows arbitrary; the head ignores them)
     """
 
     any_team_size = False
@@ -134,7 +137,7 @@ class MLP(Backbone):
         placed = place_in_team_slots(tokens.features, slots, robots)
         mixed = self.mix(tokens, placed)
         encoded = F.silu(self.layer(mixed.flatten(1))).view(-1, robots, self.out_features)
-        return gather_from_team_slots(encoded, slots, tokens.mask)
+        return gather_from_team_slots(encoded, slots)
 
     def extra_repr(self) -> str:
         return f"{super().extra_repr()}, team_size={self.team_size}"

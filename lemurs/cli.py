@@ -8,6 +8,7 @@ stays fast.
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 from typing import Sequence
 
@@ -18,7 +19,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "fit": ("lemurs.training:cli_main", "train a policy (LightningCLI; --help for every option)"),
     "validate": ("lemurs.training:cli_main", "validate a checkpoint on the evaluation windows"),
     "test": ("lemurs.training:cli_main", "test a checkpoint on the evaluation windows"),
-    "evaluate": ("lemurs.evaluate:main", "closed-loop evaluation of a checkpoint over team sizes"),
+    "evaluate": ("lemurs.evaluate:main", "closed-loop evaluation of a checkpoint over team sizes (or --scalability SWEEP_DIR)"),
     "sweep": ("lemurs.sweep:main", "run a grid of tasks x backbones x seeds x overrides"),
     "compare": ("lemurs.compare:main", "learning curves and tables from a sweep directory"),
     "bench": ("lemurs.bench:main", "benchmarks: datagen, train-step, rollout, backbones, evaluate"),
@@ -62,7 +63,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     function = getattr(importlib.import_module(module_name), function_name)
     if module_name == "lemurs.training":
         rest = [verb, *rest]  # LightningCLI takes the subcommand itself
-    code = function(rest)
+    try:
+        code = function(rest)
+    except BrokenPipeError:  # e.g. `lemurs sweep SPEC --dry-run | head`
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     return int(code or 0)
 
 

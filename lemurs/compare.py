@@ -275,6 +275,8 @@ def _plot(
     groups: list[dict[str, Any]],
     curves: dict[tuple[str, str, str], list[tuple[np.ndarray, np.ndarray]]],
 ) -> None:
+    """One log-scale panel per task, one mean ± std band per group; one legend below the panels
+    (a group has the same colour in every panel)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -283,9 +285,14 @@ def _plot(
     labels = list(dict.fromkeys((g["backbone"], g["variant"]) for g in groups))
     palette = plt.get_cmap("tab10" if len(labels) <= 10 else "tab20")
     colours = {label: palette(i % palette.N) for i, label in enumerate(labels)}
-    figure, axes = plt.subplots(1, len(tasks), figsize=(5.0 * len(tasks), 4.0), squeeze=False)
+    columns = len(labels) if len(labels) <= 4 else 2
+    legend_rows = math.ceil(len(labels) / columns)
+    width = max(5.0 * len(tasks), 8.0)
+    height = 3.8 + 0.22 * legend_rows
+    figure, axes = plt.subplots(1, len(tasks), figsize=(width, height), squeeze=False)
+    handles: dict[tuple[str, str], Any] = {}
     for axis, task in zip(axes[0], tasks):
-        drawn = False
+        seeds: set[int] = set()
         for group in (g for g in groups if g["task"] == task):
             key = (group["task"], group["backbone"], group["variant"])
             runs = [c for c in curves.get(key, []) if len(c[0])]
@@ -295,25 +302,36 @@ def _plot(
             keep = np.isfinite(mean) & (mean > 0)
             if not keep.any():
                 continue
+            seeds.add(len(runs))
             steps, mean, std = steps[keep], mean[keep], std[keep]
             colour = colours[(group["backbone"], group["variant"])]
-            label = group["backbone"] + (f" [{group['variant']}]" if group["variant"] else "") + f" (n={len(runs)})"
-            axis.plot(steps, mean, color=colour, label=label, linewidth=1.6, marker="o" if len(steps) < 12 else None, markersize=3)
+            (line,) = axis.plot(steps, mean, color=colour, linewidth=1.6, marker="o" if len(steps) < 12 else None, markersize=3)
+            handles[(group["backbone"], group["variant"])] = line
             if len(runs) >= 2:
-                lower = np.maximum(mean - std, mean * 1e-3)
+                lower = np.maximum(mean - std, mean * 1e-3)  # a log axis cannot show <= 0
                 axis.fill_between(steps, lower, mean + std, color=colour, alpha=0.2, linewidth=0)
-            drawn = True
-        axis.set_title(task)
-        axis.set_xlabel("training step")
-        axis.set_ylabel(f"{metric} (log scale)")
-        if drawn:
+        counts = sorted(seeds)
+        if counts:
+            runs_text = f"{counts[0]}" if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+            axis.set_title(f"{task} (mean ± std over {runs_text} seeds)", fontsize=10)
             axis.set_yscale("log")
-            axis.legend(fontsize=8)
         else:
+            axis.set_title(task, fontsize=10)
             axis.text(0.5, 0.5, "no completed runs", transform=axis.transAxes, ha="center", va="center")
+        axis.set_xlabel("training step")
+        axis.set_ylabel(("validation loss" if metric == "val_loss" else metric) + " (log scale)")
         axis.grid(True, which="both", alpha=0.3)
+    ordered = [label for label in labels if label in handles]
+    figure.legend(
+        [handles[label] for label in ordered],
+        [backbone + (f" [{variant}]" if variant else "") for backbone, variant in ordered],
+        loc="lower center",
+        ncol=columns,
+        fontsize=8,
+        frameon=False,
+    )
     figure.suptitle(title)
-    figure.tight_layout()
+    figure.tight_layout(rect=(0, (0.2 * legend_rows + 0.05) / height, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
     figure.savefig(temporary, dpi=120)
@@ -401,8 +419,10 @@ def compare(
         )
 
     name = sweep_dir.resolve().name
+    if (sweep_dir / "index.json").is_file():
+        name = load_index(sweep_dir).get("name") or name
     figure = out_dir / "curves.png"
-    _plot(figure, f"{name}: {metric}, mean ± std over seeds", metric, tasks, group_rows, curves)
+    _plot(figure, f"sweep {name}: {metric}", metric, tasks, group_rows, curves)
 
     has_variant = any(row["variant"] for row in group_rows)
     group_columns: list[tuple[str, Any]] = [("task", "task"), ("backbone", "backbone")]

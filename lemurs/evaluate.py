@@ -69,8 +69,10 @@ from lemurs.metrics import (
     GOAL_REFERENCES,
     energy_nonincreasing_fraction,
     final_goal_distance,
+    finite_or_none,
     goal_reached,
-    policy_energy_and_matching,
+    policy_energy,
+    policy_matching_error,
     proximity,
     resolve_goal_reference,
     summarise,
@@ -83,6 +85,8 @@ DEFAULT_ROBOTS = (4, 8, 16, 32, 64)
 DEFAULT_PLOT_ROBOTS = (4, 12)
 REPORT_JSON = "evaluation.json"
 REPORT_MARKDOWN = "evaluation.md"
+#: The matching residual is evaluated at every MATCHING_STRIDE-th sample (and the last).
+MATCHING_STRIDE = 5
 #: Redraws of a start whose expert trajectory is not finite (two robots exactly coincident).
 EXPERT_REDRAWS = 20
 
@@ -101,7 +105,7 @@ METRICS: dict[str, str] = {
     "close_pairs_expert": "robot pairs closer than collision_distance_m at least once, expert rollout",
     "energy_nonincreasing": "fraction of steps with H_θ(t+1) ≤ H_θ(t) (relative tolerance energy_tolerance), learned rollout",
     "energy_final_ratio": "H_θ(x(K)) / H_θ(x(0)), learned rollout",
-    "matching_residual": "mean over samples and robots of ‖[(J − R)∇H]_p − v‖, learned rollout [m/s]",
+    "matching_residual": "mean over robots and every 5th sample (and the last) of ‖[(J − R)∇H]_p − v‖, learned rollout [m/s]",
     "diverged": "1 if the learned rollout left the finite numbers, else 0 (such trials are left out of the other statistics)",
 }
 
@@ -116,7 +120,7 @@ class TeamSizeEvaluation:
 
     Shapes:
         state, goal: ``[trials, n, 4]``; expert, learned: ``[steps + 1, trials, n, 4]``;
-        energy: ``[steps + 1, trials]``; matching: ``[steps + 1, trials, n]``
+        energy: ``[steps + 1, trials]``; matching: ``[S, trials, n]`` at the samples ``matching_index`` ``[S]``
     """
 
     robots: int
@@ -127,6 +131,7 @@ class TeamSizeEvaluation:
     learned: Tensor | None = None
     energy: Tensor | None = None
     matching: Tensor | None = None
+    matching_index: Tensor | None = None
     timing: dict[str, float] = field(default_factory=dict)
 
 
@@ -205,14 +210,25 @@ def evaluate_team_size(
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
     goal_reference: str = "auto",
     energy_tolerance: float = DEFAULT_ENERGY_TOLERANCE,
+    matching_stride: int = MATCHING_STRIDE,
     progress: Any = None,
 ) -> TeamSizeEvaluation:
     """Roll out the expert and ``policy`` with ``robots`` robots and compute every metric.
 
+    Both rollouts start from the same ``trials`` seeded evaluation starts and run ``steps``
+    steps of the task's T (default ``K``); the learned one under ``torch.no_grad`` with the
+    robots' dynamics, batched over the trials. ``progress`` is an optional tqdm bar whose
+    postfix shows the phase.
+
     Returns a :class:`TeamSizeEvaluation` whose ``record`` is the JSON entry of this size:
     ``{"robots", "status": "evaluated" | "skipped", "reason", "goal_reference", "metrics":
-    {name: mean/std/min/max/count/total}, "trials": {name: [per-trial values]}, "timing_s"}``.
+    {name: mean/std/min/max/count/total}, "trials": {name: [per-trial values]}, "timing_s"}``
+    (metric names and definitions: :data:`METRICS`).
     """
+    if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
+        raise EvaluationError(f"trials must be a positive integer, got {trials!r}")
+    if steps is not None and (isinstance(steps, bool) or not isinstance(steps, int) or steps < 1):
+        raise EvaluationError(f"steps must be a positive integer, got {steps!r}")
     reason = unsupported_reason(policy, robots)
     if reason is not None:
         return TeamSizeEvaluation(robots, {"robots": robots, "status": "skipped", "reason": reason})
@@ -252,7 +268,8 @@ def evaluate_team_size(
     final_expert, final_max_expert = final_goal_distance(expert, goal)
     min_learned, close_learned = proximity(learned, collision_distance)
     min_expert, close_expert = proximity(expert, collision_distance)
-    energy, matching = policy_energy_and_matching(policy, learned, goal)
+    energy = policy_energy(policy, learned, goal)
+    matching_index, matching = policy_matching_error(policy, learned, goal, stride=matching_stride)
     with torch.no_grad():
         start_energy = energy[0]
         ratio = torch.where(start_energy > 0, energy[-1] / start_energy, nan)
@@ -280,15 +297,10 @@ def evaluate_team_size(
         "reason": None,
         "goal_reference": reference,
         "metrics": {name: summarise(values) for name, values in per_trial.items()},
-        "trials": {name: [_json_number(v) for v in values.tolist()] for name, values in per_trial.items()},
+        "trials": {name: [finite_or_none(v) for v in values.tolist()] for name, values in per_trial.items()},
         "timing_s": {name: round(value, 4) for name, value in timing.items()},
     }
-    return TeamSizeEvaluation(robots, record, state, goal, expert, learned, energy, matching, timing)
-
-
-def _json_number(value: float) -> float | None:
-    value = float(value)
-    return value if math.isfinite(value) else None
+    return TeamSizeEvaluation(robots, record, state, goal, expert, learned, energy, matching, matching_index, timing)
 
 
 def _jsonable(value: Any) -> Any:
@@ -298,7 +310,7 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, (list, tuple)):
         return [_jsonable(item) for item in value]
     if isinstance(value, float):
-        return _json_number(value)
+        return finite_or_none(value)
     if isinstance(value, (str, int, bool)) or value is None:
         return value
     if isinstance(value, os.PathLike):
@@ -571,12 +583,12 @@ def _pictures(
             figures.animate_expert_and_learned(expert, learned, goal, out_dir / name, step=policy.task.step, title=title)
             files.setdefault("gif", {})[str(size)] = name
     if plots and evaluations:
-        times = torch.arange(steps + 1) * policy.task.step
+        step = policy.task.step
         name = "energy.png"
         figures.plot_energy(
-            times,
+            torch.arange(steps + 1) * step,
             {size: e.energy for size, e in evaluations.items()},
-            {size: e.matching for size, e in evaluations.items()},
+            {size: (e.matching_index * step, e.matching) for size, e in evaluations.items()},
             out_dir / name,
             title=f"{task_name}, {backbone} trained with n = {trained}: learned rollouts",
         )

@@ -13,7 +13,6 @@ goals ``[robots, 4]``.
 
 from __future__ import annotations
 
-import math
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -111,7 +110,7 @@ def plot_expert_and_learned(
 def plot_energy(
     times: Tensor | np.ndarray,
     energy: Mapping[int, Tensor | np.ndarray],
-    matching: Mapping[int, Tensor | np.ndarray] | None,
+    matching: Mapping[int, tuple[Tensor | np.ndarray, Tensor | np.ndarray]] | None,
     path: PathLike,
     *,
     title: str | None = None,
@@ -125,7 +124,7 @@ def plot_energy(
     dynamics follow the passive desired flow (spec §3).
 
     Shapes:
-        times: ``[samples]``; energy[n]: ``[samples, trials]``; matching[n]: ``[samples, trials, robots]``
+        times: ``[samples]``; energy[n]: ``[samples, trials]``; matching[n]: ``(times [S], residual [S, trials, robots])``
     """
     times = _numpy(times)
     panels = 2 if matching else 1
@@ -144,10 +143,10 @@ def plot_energy(
                 axes[0].plot(times, kept.mean(axis=1), color=colour, label=f"n = {robots}")
                 axes[0].fill_between(times, kept.min(axis=1), kept.max(axis=1), color=colour, alpha=0.2, linewidth=0)
             if matching:
-                residual = _numpy(matching[robots]).mean(axis=2)
+                matching_times, residual = _numpy(matching[robots][0]), _numpy(matching[robots][1]).mean(axis=2)
                 residual = residual[:, np.isfinite(residual).all(axis=0)]
                 if residual.size:
-                    axes[1].plot(times, residual.mean(axis=1), color=colour, label=f"n = {robots}")
+                    axes[1].plot(matching_times, residual.mean(axis=1), color=colour, label=f"n = {robots}")
         axes[0].set_yscale("log")
         axes[0].set_xlabel("time [s]")
         axes[0].set_ylabel("H(t) / H(0)")

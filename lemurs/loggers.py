@@ -219,7 +219,7 @@ def create_wandb_logger(
     import wandb
 
     Path(run_dir).mkdir(parents=True, exist_ok=True)
-    return WandbLogger(
+    logger = WandbLogger(
         name=name,
         save_dir=os.fspath(run_dir),
         project=project,
@@ -230,6 +230,9 @@ def create_wandb_logger(
         mode=mode,
         settings=wandb.Settings(console="off", silent=True, disable_git=True, save_code=False),
     )
+    if logger._wandb_init.get("anonymous") is None:
+        logger._wandb_init.pop("anonymous", None)  # wandb warns about the unused setting otherwise
+    return logger
 
 
 def finish_wandb(loggers: Sequence[Any], exit_code: int = 0) -> None:

@@ -236,32 +236,58 @@ def along_trajectory(
     return torch.cat(outputs)
 
 
-def policy_energy_and_matching(policy: Any, trajectory: Tensor, goal: Tensor, max_states: int = 1 << 14) -> tuple[Tensor, Tensor]:
-    """The learned energy ``H_θ`` and the matching residual along a rollout, in one pass.
+def _finite_batches(function: Callable[[Tensor, Tensor], Tensor], width: int) -> Callable[[Tensor, Tensor], Tensor]:
+    """``function`` applied to the finite states of a batch only; NaN rows for the others."""
 
-    Uses :meth:`PortHamiltonianPolicy.evaluate` once per chunk: its ``energy`` is
-    ``policy.energy`` and ``‖flow_p − v‖`` is ``policy.matching_error``
-    (``‖[(J − R)∇H]_p − v‖`` per robot, spec §3). Non-finite states give NaN.
+    def wrapped(state: Tensor, goals: Tensor) -> Tensor:
+        finite = torch.isfinite(state).all(dim=(1, 2))
+        result = state.new_full((state.shape[0], width), float("nan"))
+        if bool(finite.any()):
+            result[finite] = function(state[finite], goals[finite]).reshape(int(finite.sum()), width).to(result.dtype)
+        return result
+
+    return wrapped
+
+
+def policy_energy(policy: Any, trajectory: Tensor, goal: Tensor, max_states: int = 1 << 12) -> Tensor:
+    """The learned energy ``H_θ(x(t))`` (``policy.energy``) at every sample of a rollout.
+
+    Samples are batched in chunks of about ``max_states`` robot states. A chunk is padded to
+    its most crowded neighbourhood, so on time-varying graphs small chunks are cheaper.
+    Non-finite states give NaN.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``; output: ``[samples, trials]``
+    """
+    with torch.no_grad():
+        values = along_trajectory(_finite_batches(policy.energy, 1), trajectory, goal, max_states)
+    return values[..., 0]
+
+
+def policy_matching_error(
+    policy: Any, trajectory: Tensor, goal: Tensor, stride: int = 1, max_states: int = 1
+) -> tuple[Tensor, Tensor]:
+    """The matching-condition residual ``‖[(J − R)∇H]_p − v‖`` (``policy.matching_error``) along a rollout.
+
+    Evaluated at every ``stride``-th sample and at the last one (each evaluation needs ∇H,
+    as much work as a rollout step). Zero where the executed dynamics ``ṗ = v, v̇ = u``
+    equal the passive desired flow (spec §3). Non-finite states give NaN. By default one
+    sample (all trials) per call, as in the rollout: a chunk of samples is padded to its most
+    crowded neighbourhood, and the attention's cost grows with the square of that size.
 
     Shapes:
         trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
-        output: energy ``[samples, trials]``, matching residual ``[samples, trials, robots]``
+        output: sample indices ``[S]`` and residuals ``[S, trials, robots]``
     """
-    robots = trajectory.shape[2]
-
-    def both(state: Tensor, goals: Tensor) -> Tensor:
-        finite = torch.isfinite(state).all(dim=(1, 2))
-        result = state.new_full((state.shape[0], robots + 1), float("nan"))
-        if bool(finite.any()):
-            safe = state[finite]
-            evaluation = policy.evaluate(safe, goals[finite])
-            residual = torch.linalg.vector_norm(evaluation.flow[..., :2] - safe[..., 2:], dim=-1)
-            result[finite] = torch.cat([evaluation.energy.unsqueeze(-1), residual], dim=-1).to(result.dtype)
-        return result
-
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"stride must be a positive integer, got {stride!r}")
+    samples, robots = trajectory.shape[0], trajectory.shape[2]
+    index = torch.arange(0, samples, stride)
+    if samples and int(index[-1]) != samples - 1:
+        index = torch.cat([index, torch.tensor([samples - 1])])
     with torch.no_grad():
-        values = along_trajectory(both, trajectory, goal, max_states)
-    return values[..., 0], values[..., 1:]
+        values = along_trajectory(_finite_batches(policy.matching_error, robots), trajectory[index], goal, max_states)
+    return index, values
 
 
 def summarise(values: Tensor | Sequence[float]) -> dict[str, Any]:

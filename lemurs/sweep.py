@@ -37,9 +37,16 @@ it is rewritten atomically whenever a run starts or ends. Statuses:
 - ``failed``: the process failed or ``summary.json`` says failed; later invocations report it
   with its log and leave it alone unless ``--rerun-failed`` (the failed attempt's directory
   and log are kept, moved to ``SWEEP_DIR/attempts/NAME.failed-K``);
-- ``interrupted``: stopped by Ctrl-C (or SIGTERM) of the sweep; the next invocation resumes it
-  from ``checkpoints/last.ckpt`` (``--ckpt_path last``) or restarts it when no checkpoint exists;
+- ``interrupted``: stopped by Ctrl-C (or SIGTERM) of the sweep, or left ``running`` by a sweep
+  that was killed; the next invocation resumes it from ``checkpoints/last.ckpt``
+  (``--ckpt_path last``), or restarts it when there is no checkpoint yet (the partial attempt
+  is kept as ``SWEEP_DIR/attempts/NAME.incomplete-K``);
 - ``skipped``: left out of this invocation by ``--only`` and never run.
+
+Nothing the sweep finds is deleted: a changed spec keeps the earlier one as
+``spec.previous-K.yaml``, an unreadable index is kept as ``index.unreadable-K.json``, and one
+sweep directory is used by one ``lemurs sweep`` at a time (a lock file). Completed runs are not
+redone when the spec changes; the index notes the difference (use a new ``--sweep-dir``).
 
 Launchers: ``local`` (default) runs ``--jobs`` processes at a time, each with
 ``OMP_NUM_THREADS = max(1, cores // jobs)``; ``ray`` runs every run as a Ray task on an existing
@@ -73,7 +80,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import yaml
 
@@ -99,6 +106,8 @@ MANAGED_OPTIONS = {
     "config": "list config files under the spec's 'configs' or 'run_config'",
 }
 DEFAULT_FIT_COMMAND = ("{python}", "-m", "lemurs.cli", "fit")
+# Environment variables the Ray launcher forwards to its tasks (local children inherit all).
+FORWARDED_ENV_PREFIXES = ("LEMURS_", "WANDB_")
 STATUSES = ("pending", "running", "completed", "failed", "interrupted", "skipped")
 METRIC_KEYS = (
     "best_val_loss",
@@ -390,8 +399,8 @@ def load_spec(source: str | os.PathLike | Mapping[str, Any], *, check_names: boo
 def format_option_value(value: Any) -> str:
     """A value as ``lemurs fit`` (jsonargparse) reads it on the command line.
 
-    Strings are passed as they are; ``None`` is ``null``, booleans ``true``/``false``;
-    lists and mappings are JSON (valid YAML flow), e.g. ``[8, 8]``.
+    Strings are passed as they are; ``None`` is ``null``, booleans ``true``/``false``, floats
+    keep a decimal point (``1.0e-05``); lists and mappings are YAML flow style (``[8, 8]``).
     """
     if isinstance(value, str):
         return value
@@ -399,9 +408,18 @@ def format_option_value(value: Any) -> str:
         return "null"
     if isinstance(value, bool):
         return "true" if value else "false"
-    if isinstance(value, (int, float)):
+    if isinstance(value, float):
+        if math.isnan(value) or math.isinf(value):
+            return {"nan": ".nan", "inf": ".inf", "-inf": "-.inf"}[repr(value)]
+        text = repr(value)
+        if "e" in text and "." not in text:  # YAML reads 1e-05 as a string, 1.0e-05 as a float
+            mantissa, exponent = text.split("e")
+            text = f"{mantissa}.0e{exponent}"
+        return text
+    if isinstance(value, int):
         return repr(value)
-    return json.dumps(value)
+    # lists and mappings: YAML flow style, which jsonargparse reads back exactly ([8, 8])
+    return yaml.safe_dump(value, default_flow_style=True, width=float("inf")).strip()
 
 
 def _slug(value: Any) -> str:
@@ -564,6 +582,8 @@ INDEX_COLUMNS = (
     "overrides",
     "status",
     *METRIC_KEYS,
+    "options",
+    "configs",
     "error",
     "returncode",
     "attempts",
@@ -591,10 +611,8 @@ def atomic_write_text(path: Path, text: str) -> None:
     os.replace(temporary, path)
 
 
-def _json_default(value: Any) -> Any:
-    if isinstance(value, Path):
-        return str(value)
-    return str(value)
+def _json_default(value: Any) -> str:
+    return str(value)  # paths and other plain values
 
 
 def read_summary(run_dir: Path) -> dict[str, Any] | None:
@@ -756,10 +774,23 @@ def execute_logged(command: Sequence[str], log_path: str, env: Mapping[str, str]
             command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=environment, cwd=cwd, start_new_session=True
         )
         try:
-            return process.wait()
+            # Poll rather than block in waitpid: Ray delivers a cancellation as an exception
+            # raised between bytecodes, which a blocking wait would never reach.
+            while process.poll() is None:
+                time.sleep(0.2)
+            return process.returncode
         except BaseException:
-            _terminate_group(process, grace=10.0)
             log.write("\n# lemurs sweep: run stopped (sweep interrupted)\n")
+            log.flush()
+            deadline = time.monotonic() + 10.0
+            while process.poll() is None:  # finish stopping the run even if interrupted again
+                try:
+                    signal_ = signal.SIGTERM if time.monotonic() < deadline else signal.SIGKILL
+                    with contextlib.suppress(ProcessLookupError, PermissionError):
+                        os.killpg(process.pid, signal_)
+                    time.sleep(0.2)
+                except BaseException:
+                    continue
             raise
 
 
@@ -811,11 +842,16 @@ class LocalLauncher:
 
     def stop_all(self) -> list[str]:
         names = list(self._running)
+        for process, log in self._running.values():  # SIGTERM all first, so they stop together
+            with contextlib.suppress(Exception):
+                log.write("\n# lemurs sweep: run stopped (sweep interrupted)\n")
+                log.flush()
+            if process.poll() is None:
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.killpg(process.pid, signal.SIGTERM)
         for name in names:
             process, log = self._running.pop(name)
             _terminate_group(process, self.grace)
-            with contextlib.suppress(Exception):
-                log.write("\n# lemurs sweep: run stopped (sweep interrupted)\n")
             log.close()
         return names
 
@@ -866,7 +902,10 @@ class RayLauncher:
 
     The task runs the same ``lemurs fit`` command on whichever node Ray picks, with its log
     and run directory at the same paths — so the sweep directory and the configs must be on
-    a filesystem every node sees (one machine, NFS, ...).
+    a filesystem every node sees (one machine, NFS, ...). The task's environment is its
+    worker's plus this process's ``LEMURS_*`` and ``WANDB_*`` variables and
+    ``OMP_NUM_THREADS = floor(cpus_per_run)``. Interrupting the sweep cancels the tasks; a
+    cancelled task stops its ``lemurs fit`` process group.
     """
 
     def __init__(self, address: str | None, cpus_per_run: float, jobs: int | None = None) -> None:
@@ -885,7 +924,10 @@ class RayLauncher:
                 "start one with 'ray start --head' and pass its address with --ray-address HOST:PORT"
             ) from None
         threads = max(1, math.floor(cpus_per_run))
-        self.env = {"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
+        # A task's environment is its worker's, not this process's: forward the variables that
+        # configure a run (dataset cache, wandb) along with the thread count.
+        forwarded = {k: v for k, v in os.environ.items() if k.startswith(FORWARDED_ENV_PREFIXES)}
+        self.env = {**forwarded, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
         self.remote = self.ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute_logged)
         self._running: dict[str, Any] = {}
 
@@ -1126,53 +1168,17 @@ def run_sweep(
         raise SweepError(f"--only {' '.join(patterns)!r} matches none of the {len(plans)} runs (e.g. {examples})")
 
     fit_command = _materialise(command if command is not None else DEFAULT_FIT_COMMAND)
-    runs_dir = sweep_dir / "runs"
-    previous_index: dict[str, dict[str, Any]] = {}
-    if (sweep_dir / "index.json").is_file():
-        with contextlib.suppress(SweepError):
-            previous_index = {entry["name"]: entry for entry in load_index(sweep_dir)["runs"]}
-
-    entries: list[dict[str, Any]] = []
-    actions: dict[str, str] = {}
-    for plan in plans:
-        previous = previous_index.get(plan.name)
-        entry = _entry(plan, runs_dir, fit_command + plan.arguments(runs_dir))
-        if previous:
-            for key in ("attempts", "previous_attempts", "started", "finished", "duration_s", "returncode", "error", "metrics"):
-                entry[key] = previous.get(key, entry[key])
-            entry["status"] = previous.get("status", "pending")
-        action = _decide(entry, previous, rerun_failed)
-        if plan.name not in selected and action not in ("skip",):
-            action = "exclude"
-        actions[plan.name] = action
-        summary = read_summary(Path(entry["run_dir"]))
-        if action == "skip":
-            entry["status"] = "completed"
-            entry["metrics"] = _metrics(summary)
-            entry["error"] = None
-            if previous and previous.get("options") not in (None, plan.options):
-                entry["note"] = "completed earlier with different options; rerun in a new --sweep-dir to apply the change"
-        elif action == "failed":
-            entry["status"] = "failed"
-            if summary:
-                entry["metrics"] = _metrics(summary)
-                entry["error"] = summary.get("error") or entry["error"]
-        elif action == "exclude":
-            if entry["status"] not in ("failed", "interrupted"):
-                entry["status"] = "skipped"
-        else:
-            entry["status"] = "pending"
-            if action == "resume":
-                entry["command"] = fit_command + plan.arguments(runs_dir, resume=True)
-        entries.append(entry)
-
     if dry_run:
+        previous = _previous_runs(sweep_dir, keep_aside=False)
+        entries, actions = _plan_entries(plans, sweep_dir, fit_command, selected, rerun_failed, previous)
         for entry in entries:
             entry["action"] = actions[entry["name"]]
         _print_plan(spec, sweep_dir, entries, launcher, jobs or spec.jobs or 1)
         return SweepResult(sweep_dir=sweep_dir, runs=entries, dry_run=True)
 
-    with _sweep_lock(sweep_dir):
+    with _sweep_lock(sweep_dir):  # decide what to run only once no other sweep can change it
+        previous = _previous_runs(sweep_dir, keep_aside=True)
+        entries, actions = _plan_entries(plans, sweep_dir, fit_command, selected, rerun_failed, previous)
         return _execute(
             spec,
             sweep_dir,
@@ -1187,6 +1193,66 @@ def run_sweep(
             poll_interval=poll_interval,
             grace=grace,
         )
+
+
+def _previous_runs(sweep_dir: Path, keep_aside: bool) -> list[dict[str, Any]]:
+    """The run entries of an earlier invocation's index; an unreadable index is reported and,
+    with ``keep_aside``, renamed ``index.unreadable-K.json`` (not overwritten)."""
+    if not (sweep_dir / "index.json").is_file():
+        return []
+    try:
+        runs = load_index(sweep_dir)["runs"]
+        return [entry for entry in runs if isinstance(entry, dict) and "name" in entry]
+    except SweepError as error:
+        kept = _set_aside(sweep_dir / "index.json", "unreadable") if keep_aside else None
+        print(f"warning: {error}" + (f"; kept as {kept}" if kept else "") + "; statuses come from the runs' summary.json", file=sys.stderr)
+        return []
+
+
+def _plan_entries(
+    plans: list[RunPlan],
+    sweep_dir: Path,
+    fit_command: list[str],
+    selected: set[str],
+    rerun_failed: bool,
+    previous_runs: list[dict[str, Any]],
+) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """The index entries of a sweep (earlier attempts merged in) and what to do with each run."""
+    runs_dir = sweep_dir / "runs"
+    previous_index = {entry["name"]: entry for entry in previous_runs}
+    entries: list[dict[str, Any]] = []
+    actions: dict[str, str] = {}
+    for plan in plans:
+        previous = previous_index.get(plan.name)
+        entry = _entry(plan, runs_dir, fit_command + plan.arguments(runs_dir))
+        if previous:
+            for key in ("attempts", "previous_attempts", "started", "finished", "duration_s", "returncode", "error", "metrics"):
+                entry[key] = previous.get(key, entry[key])
+            # 'running' in an index nobody holds the lock of: that sweep was killed
+            entry["status"] = "interrupted" if previous.get("status") == "running" else previous.get("status", "pending")
+        action = _decide(entry, previous, rerun_failed)
+        if plan.name not in selected and action != "skip":
+            action = "exclude"
+        actions[plan.name] = action
+        summary = read_summary(Path(entry["run_dir"]))
+        if action == "skip":
+            entry.update(status="completed", metrics=_metrics(summary), error=None)
+            if previous and (previous.get("options"), previous.get("configs")) != (plan.options, plan.configs):
+                entry["note"] = "completed earlier with other options or configs; use a new --sweep-dir to run the changed spec"
+        elif action == "failed":
+            entry["status"] = "failed"
+            if summary:
+                entry["metrics"] = _metrics(summary)
+                entry["error"] = summary.get("error") or entry["error"]
+        elif action == "exclude":
+            if entry["status"] not in ("failed", "interrupted"):
+                entry["status"] = "skipped"
+        else:
+            entry["status"] = "pending"
+            if action == "resume":
+                entry["command"] = fit_command + plan.arguments(runs_dir, resume=True)
+        entries.append(entry)
+    return entries, actions
 
 
 def _print_plan(spec: SweepSpec, sweep_dir: Path, entries: list[dict[str, Any]], launcher: str, jobs: int) -> None:
@@ -1216,10 +1282,17 @@ def _execute(
     grace: float,
 ) -> SweepResult:
     runs_dir = sweep_dir / "runs"
-    runs_dir.mkdir(parents=True, exist_ok=True)
-    _keep_spec(spec, sweep_dir)
     by_name = {entry["name"]: entry for entry in entries}
     queue = [entry for entry in entries if actions[entry["name"]] in ("run", "resume", "restart", "rerun")]
+    engine: LocalLauncher | RayLauncher | None = None
+    if queue:  # a launcher that cannot start fails here, before anything runs
+        engine = (
+            LocalLauncher(jobs, grace=grace)
+            if launcher == "local"
+            else RayLauncher(ray_address, ray_cpus_per_run, jobs=jobs if jobs_given else None)
+        )
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    _keep_spec(spec, sweep_dir)
     index = {
         "name": spec.name,
         "spec": str(spec.path.resolve()) if spec.path else None,
@@ -1229,8 +1302,8 @@ def _execute(
         "created": _now(),
         "runs": entries,
     }
-    if (sweep_dir / "index.json").is_file():
-        with contextlib.suppress(Exception):
+    with contextlib.suppress(SweepError):
+        if (sweep_dir / "index.json").is_file():
             index["created"] = load_index(sweep_dir).get("created", index["created"])
     _write_index(sweep_dir, index)
 
@@ -1238,6 +1311,8 @@ def _execute(
     for entry in entries:
         if actions[entry["name"]] == "failed":
             display.write(f"failed earlier: {entry['name']} (log: {entry['log']}); --rerun-failed reruns it")
+        if entry.get("note"):
+            display.write(f"note: {entry['name']}: {entry['note']}")
     skipped = sum(1 for a in actions.values() if a == "skip")
     if skipped:
         display.write(f"{skipped} run(s) already completed: skipped")
@@ -1246,18 +1321,12 @@ def _execute(
     previous_handler = None
     if _in_main_thread():
         previous_handler = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-    engine: LocalLauncher | RayLauncher | None = None
     interrupted = False
     try:
-        engine = (
-            LocalLauncher(jobs, grace=grace)
-            if launcher == "local"
-            else RayLauncher(ray_address, ray_cpus_per_run, jobs=jobs if jobs_given else None)
-        )
         waiting = list(queue)
         running: dict[str, float] = {}
         done = 0
-        while waiting or running:
+        while engine is not None and (waiting or running):
             while waiting and engine.capacity > 0:
                 entry = waiting.pop(0)
                 _start(entry, actions[entry["name"]], engine, runs_dir)
@@ -1275,11 +1344,9 @@ def _execute(
         interrupted = True
         stopped = engine.stop_all() if engine is not None else []
         for name in stopped:
-            entry = by_name[name]
-            entry["status"] = "interrupted"
-            entry["finished"] = _now()
-            entry["error"] = "stopped by an interrupt of the sweep; rerun the sweep to resume it"
-        _write_index(sweep_dir, index)
+            by_name[name].update(
+                status="interrupted", finished=_now(), error="stopped by an interrupt of the sweep; run the sweep again to resume it"
+            )
         display.write(
             f"sweep interrupted: stopped {len(stopped)} run(s) ({', '.join(stopped) or 'none'}); "
             "run the same command again to resume"
@@ -1287,6 +1354,7 @@ def _execute(
     finally:
         if engine is not None:
             engine.close()
+        _write_index(sweep_dir, index)
         display.close()
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
@@ -1415,6 +1483,16 @@ def _wandb_value(value: Any) -> Any:
     return format_option_value(value)
 
 
+def _portable(path: str | os.PathLike) -> str:
+    """``path`` relative to the working directory when inside it (an exported sweep then works
+    from any checkout's root), else absolute."""
+    path = Path(path).resolve()
+    try:
+        return str(path.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path)
+
+
 def _run_config_files(spec: SweepSpec) -> tuple[list[str], dict[tuple[Any, ...], Path]]:
     """The axes a ``run_config`` template depends on and its file for each of their combinations."""
     grid = spec.grid or {}
@@ -1457,6 +1535,9 @@ def export_wandb_sweep(
 
         wandb sweep FILE                          # prints ENTITY/PROJECT/SWEEP_ID
         wandb agent ENTITY/PROJECT/SWEEP_ID       # on every machine, from the repository root
+
+    Paths inside the working directory (run the export from the repository root) are written
+    relative to it, so the file works in any checkout.
     """
     if not isinstance(spec, SweepSpec):
         spec = load_spec(spec)
@@ -1466,7 +1547,7 @@ def export_wandb_sweep(
         plan_runs(spec)  # every config file exists
     sweep_dir = Path(sweep_dir) if sweep_dir is not None else Path("sweeps") / spec.name
     grid = spec.grid
-    configs = [str(resolve_config_path(c, spec.path)) for c in spec.configs]
+    configs = [_portable(resolve_config_path(c, spec.path)) for c in spec.configs]
     fixed = [f"--{key}={format_option_value(value)}" for key, value in spec.overrides.items()]
     parameters: dict[str, dict[str, Any]] = {}
     fixed_after_args = False
@@ -1477,7 +1558,7 @@ def export_wandb_sweep(
         tied_options = {AXIS_OPTIONS[axis] for axis in tied}
         rest = [{k: v for k, v in content.items() if k not in tied_options} for content in contents.values()]
         if all(other == rest[0] for other in rest):
-            configs.append(str(next(iter(files.values()))))  # one file stands for all of them
+            configs.append(_portable(next(iter(files.values()))))  # one file stands for all of them
         else:
             for combination, content in contents.items():
                 file = files[combination]
@@ -1502,7 +1583,7 @@ def export_wandb_sweep(
                 raise SweepSpecError(
                     f"cannot export {spec.name!r} as a wandb grid: fixed overrides {clashes} overlap grid overrides"
                 )
-            parameters["config"] = {"values": [str(file) for file in files.values()]}
+            parameters["config"] = {"values": [_portable(file) for file in files.values()]}
             grid = {axis: values for axis, values in grid.items() if axis not in tied}
             fixed_after_args = True
     for axis in AXES:
@@ -1515,7 +1596,7 @@ def export_wandb_sweep(
     for config in configs:
         command += ["--config", config]
     command += ["${args}", *fixed] if fixed_after_args else [*fixed, "${args}"]
-    command += ["--run_root", str(sweep_dir.resolve() / "runs"), "--wandb_mode=online"]
+    command += ["--run_root", _portable(sweep_dir / "runs"), "--wandb_mode=online"]
 
     document: dict[str, Any] = {
         "name": spec.name,

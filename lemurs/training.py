@@ -27,6 +27,23 @@ the run resumes it (``--ckpt_path last`` or a checkpoint inside it). It holds::
 
 A checkpoint alone rebuilds the policy: ``lemurs.checkpoints.load_policy(path)`` (the module
 stores ``policy_config`` in its hyper-parameters and keeps the policy at ``self.policy``).
+
+Rows of ``metrics.csv`` are indexed by Lightning's logging step: the row of step ``s`` holds
+the training loss of the batch before update ``s + 1`` and, on validation steps, ``val_loss``
+after that update; ``untrained_val_loss`` (the validation loss before any update, on the same
+windows) sits in row 0. A resume keeps the rows before the checkpoint's step and re-logs the
+rest, so the step column stays continuous (the file as it was is kept beside it).
+
+``lemurs validate`` / ``lemurs test --ckpt_path CKPT`` (a file, or ``last`` / ``best`` with
+``--run_name``) evaluate a checkpoint on the same evaluation windows; the checkpoint's model and
+task win over the config (as in LightningCLI), and its training run's data options fill in the
+ones left at their defaults. They write a directory of their own, ``{run}-validate`` /
+``{run}-test`` (``-2``, … if taken), with ``config.yaml``, ``metrics.csv``, ``wandb/`` (job
+type ``eval``) and ``results.json``.
+
+Multi-process training (``--trainer.strategy ddp --trainer.devices N``) shares one run
+directory: the launching process hands it to the workers it starts (``LEMURS_RUN``); only
+rank 0 writes logs, checkpoints and the summary.
 """
 
 from __future__ import annotations
@@ -175,7 +192,13 @@ class LemursModule(pl.LightningModule):
     arguments of :func:`lemurs.create_policy` that rebuild it, so a checkpoint alone is
     enough for :func:`lemurs.checkpoints.load_policy`.
 
-    Batches are ``{"trajectory": [window, batch, robots, 4], "goal": [batch, robots, 4]}``.
+    Logged: ``train_loss`` every step; ``val_loss`` and ``val_loss_per_robot`` (the loss
+    divided by n, spec §4's normalisation) averaged over the validation windows; ``test_loss``
+    and ``test_loss_per_robot`` likewise. A non-finite loss, rollout state or gradient raises
+    :class:`TrainingDiverged` naming the step (on every process at once under DDP).
+
+    Shapes:
+        batch: ``{"trajectory": [window, batch, robots, 4], "goal": [batch, robots, 4]}``
     """
 
     def __init__(
@@ -214,7 +237,11 @@ class LemursModule(pl.LightningModule):
 
     # -- the loss ----------------------------------------------------------------------
     def compute_loss(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """:func:`window_loss` of a batch dict; returns (loss, rollout)."""
+        """:func:`window_loss` of a batch dict.
+
+        Shapes:
+            returns the loss ``[]`` and the rollout ``[window, batch, robots, 4]``
+        """
         return window_loss(self.policy, batch["trajectory"], batch["goal"])
 
     @staticmethod
@@ -565,14 +592,13 @@ class LemursCLI(LightningCLI):
     ``--wandb_project`` and ``--checkpoint_every`` (steps between ``last.ckpt`` saves).
     """
 
-    def __init__(self, args: Any = None, datamodule_class: type | None = None, run: bool = True) -> None:
+    def __init__(self, args: Any = None, datamodule_class: type | None = None) -> None:
         self.run_directory: RunDirectory | None = None
         self.summary: dict[str, Any] | None = None
         self.run_loggers: list[Logger] = []
         self.recorder: RunRecorder | None = None
         self._checkpoint_callbacks: dict[str, ModelCheckpoint] = {}
         self._exported_environment = False
-        self._wall_start = time.perf_counter()
         self._checkpoint_metadata: dict[str, Any] = {}
         no_exit = {"exit_on_error": False}
         super().__init__(
@@ -583,7 +609,7 @@ class LemursCLI(LightningCLI):
             seed_everything_default=0,
             parser_kwargs={**no_exit, "fit": dict(no_exit), "validate": dict(no_exit), "test": dict(no_exit)},
             args=args,
-            run=run,
+            run=True,
             auto_configure_optimizers=False,
         )
 
@@ -613,6 +639,10 @@ class LemursCLI(LightningCLI):
         parser.add_argument(
             "--checkpoint_every", type=PositiveInt, default=100, help="training steps between saves of last.ckpt"
         )
+        for option, registry in (("--model.backbone", BACKBONES), ("--data.task", TASKS)):
+            action = parser._option_string_actions.get(option)
+            if action is not None:  # list the registered names in --help (checked before any work)
+                action.help = f"{(action.help or '').strip()} Registered: {', '.join(registry.names())}.".strip()
 
     def _parse_ckpt_path(self) -> None:
         """Checkpoints are resolved against the run directory in :meth:`before_instantiate_classes`."""
@@ -641,12 +671,35 @@ class LemursCLI(LightningCLI):
                 "trainer.inference_mode must be false: the port-Hamiltonian head needs autograd for ∇H "
                 "during validation and test"
             )
+        try:
+            resolve_wandb_mode(config.get("wandb_mode"))
+        except ValueError as error:
+            raise ConfigError(str(error)) from None
+        if config.trainer.get("enable_checkpointing") is False:
+            raise ConfigError(
+                "trainer.enable_checkpointing must not be false: every run keeps checkpoints/last.ckpt and "
+                "best.ckpt (set --checkpoint_every to save last.ckpt less often)"
+            )
         options = {key: model[key] for key in _module_keys() if key in model}
         try:
             with torch.random.fork_rng(devices=[]):
-                LemursModule(**options)  # a dry run that leaves the seeded generator untouched
+                LemursModule(**options)  # dry runs: nothing is generated, the seeded generator untouched
         except (ValueError, TypeError, UnknownNameError) as error:
             raise ConfigError(f"the model config cannot build a policy: {error}") from None
+        try:
+            self.datamodule_class(**config.data.as_dict())
+        except (ValueError, TypeError, UnknownNameError) as error:
+            raise ConfigError(f"the data config is invalid: {error}") from None
+
+    def instantiate_classes(self) -> None:
+        """Build the data module, model and trainer; a run that cannot start leaves no empty directory."""
+        try:
+            super().instantiate_classes()
+        except BaseException:
+            run = self.run_directory
+            if run is not None and not run.resumed and run.path.is_dir() and not any(run.path.iterdir()):
+                run.path.rmdir()
+            raise
 
     def _apply_checkpoint_config(self, config: Namespace, checkpoint: Path) -> Namespace:
         """The model (and its task) of a checkpoint win over the config, as in LightningCLI."""
@@ -703,6 +756,8 @@ class LemursCLI(LightningCLI):
         config.run_name = run.path.name
         config.run_root = str(run.path.parent)
         config.ckpt_path = None if run.checkpoint is None else str(run.checkpoint)
+        if run.checkpoint is not None and config.get("weights_only") is None:
+            config.weights_only = True  # lemurs checkpoints hold tensors and plain data only
         self.save_config_kwargs = {"config_filename": run.config_name, "overwrite": False}
         self._export_run(run, inherited)
         return config
@@ -728,6 +783,8 @@ class LemursCLI(LightningCLI):
             path = path.resolve()
             config = self._apply_checkpoint_config(config, path)
             config.ckpt_path = str(path)
+            if config.get("weights_only") is None:
+                config.weights_only = True
             source_run = _run_directory_of(path)
             if ckpt in {LAST_CHECKPOINT, BEST_CHECKPOINT}:
                 config.run_name = None
@@ -757,11 +814,14 @@ class LemursCLI(LightningCLI):
     def _run_metadata(self) -> dict[str, Any]:
         config = self.config[self.subcommand]
         data = json.loads(json.dumps(config.data.as_dict(), default=str))
+        seed = config.get("seed_everything")
+        if self.subcommand != "fit":  # an evaluation reports the training run's seed
+            seed = self._checkpoint_metadata.get("seed", seed)
         return {
             "task": config.data.task,
             "backbone": config.model.backbone,
             "robots": int(config.data.robots),
-            "seed": config.get("seed_everything"),
+            "seed": seed,
             "data_seed": config.data.get("data_seed"),
             "run_dir": str(self.run_directory.path),
             "data": data,
@@ -802,10 +862,7 @@ class LemursCLI(LightningCLI):
         wandb_run = None
         if subcommand == "fit" and run.resumed and run.checkpoint is not None:
             wandb_run = self._stored_wandb_id(run.checkpoint)
-        try:
-            mode = resolve_wandb_mode(config.get("wandb_mode"))
-        except ValueError as error:
-            raise ConfigError(str(error)) from None
+        mode = resolve_wandb_mode(config.get("wandb_mode"))
         self.run_loggers = [
             RunCSVLogger(run.path, keep_before_step=run.resume_step if run.resumed else None),
             create_wandb_logger(
@@ -829,8 +886,11 @@ class LemursCLI(LightningCLI):
             },
         }
         trainer_config = {**self._get(self.config_init, "trainer", default={})}
+        # trainer.logger: extra Logger instances are added to the run's own; True/False/None mean none
         user_loggers = trainer_config.get("logger")
-        extra_loggers = [user_loggers] if isinstance(user_loggers, Logger) else list(user_loggers or []) if isinstance(user_loggers, list) else []
+        if isinstance(user_loggers, Logger):
+            user_loggers = [user_loggers]
+        extra_loggers = [logger for logger in user_loggers or [] if isinstance(logger, Logger)] if isinstance(user_loggers, list) else []
         trainer_config["logger"] = self.run_loggers + extra_loggers
         trainer_config["default_root_dir"] = str(run.path)
         user_callbacks = trainer_config.get("callbacks") or []
@@ -908,7 +968,7 @@ class LemursCLI(LightningCLI):
             "wall_time_s": round(recorder.wall_time(), 3),
             "status": "completed" if error is None and not trainer.interrupted else "failed",
             "error": self._error_message(error) or ("interrupted" if trainer.interrupted else None),
-            "run_dir": str(run.path),
+            "run_dir": str(run.path.resolve()),
         }
         _write_json(run.path / SUMMARY_FILE, summary)
         return summary
@@ -932,7 +992,7 @@ class LemursCLI(LightningCLI):
             "metrics": metrics,
             "status": "completed" if error is None else "failed",
             "error": self._error_message(error),
-            "run_dir": str(run.path),
+            "run_dir": str(run.path.resolve()),
         }
         _write_json(run.path / RESULTS_FILE, summary)
         return summary

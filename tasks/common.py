@@ -670,16 +670,13 @@ def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     return trajectory, goal
 
 
-def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 18) -> Tensor:
-    """Smallest distance between two robots of the same team over time, per team.
+def _pair_squared(x: Tensor, y: Tensor, low: Tensor, high: Tensor) -> Tensor:
+    """Squared distances of the robot pairs (low, high); x, y ``[..., n]`` → ``[..., P]``."""
+    return _squared_norm(x.index_select(-1, high) - x.index_select(-1, low), y.index_select(-1, high) - y.index_select(-1, low))
 
-    All n(n − 1)/2 pairs (O(n²) per sample: for metrics, not for the ODE hot path), in
-    chunks of teams and samples so that at most about ``max_elements`` pair distances exist
-    at once (works for n = 1024). NaN propagates: a team with a NaN position gets NaN.
 
-    Shapes:
-        trajectory: ``[samples, batch, robots, 4]`` → ``[batch]``
-    """
+def _min_distance_all_frames(trajectory: Tensor, max_elements: int = 1 << 18) -> Tensor:
+    """Reference: every pair at every sample, in chunks. ``[K, B, n, 4] → [B]``."""
     samples, batch, robots, _ = trajectory.shape
     result = trajectory.new_full((batch,), float("inf"))
     if robots < 2:
@@ -694,12 +691,84 @@ def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 18) ->
         for t0 in range(0, samples, time_chunk):
             chunk_x = x[t0 : t0 + time_chunk, b0 : b0 + team_chunk].contiguous()
             chunk_y = y[t0 : t0 + time_chunk, b0 : b0 + team_chunk].contiguous()
-            offset_x = chunk_x.index_select(-1, high) - chunk_x.index_select(-1, low)
-            offset_y = chunk_y.index_select(-1, high) - chunk_y.index_select(-1, low)
-            squared = _squared_norm(offset_x, offset_y)  # [t, b, P]
-            best = torch.minimum(best, squared.amin(dim=(0, 2)))  # both propagate NaN
+            best = torch.minimum(best, _pair_squared(chunk_x, chunk_y, low, high).amin(dim=(0, 2)))  # NaN propagates
         result[b0 : b0 + team_chunk] = best
     return torch.sqrt(result)
+
+
+def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 20, stride: int = 8) -> Tensor:
+    """Smallest distance between two robots of the same team over time, per team (exact).
+
+    Every pair is measured at every ``stride``-th sample (and the last). That gives an
+    upper bound U on each team's minimum; between two measured samples a pair's distance
+    cannot drop below ``max(d_start, d_end) − (path length of both robots in between)``
+    (triangle inequality), so only the (pair, segment) combinations whose bound is below U
+    are measured at every sample. The result equals all pairs at all samples
+    (:func:`_min_distance_all_frames`) at several times less work on smooth trajectories.
+    Still O(n²) per measured sample (metrics, not the ODE hot path), chunked so that about
+    ``max_elements`` pair distances exist at once (works for n = 1024). NaN propagates: a
+    team with a NaN position anywhere gets NaN.
+
+    Shapes:
+        trajectory: ``[samples, batch, robots, 4]`` → ``[batch]``
+    """
+    samples, batch, robots, _ = trajectory.shape
+    if robots < 2:
+        return trajectory.new_full((batch,), float("inf"))
+    if samples <= 2 * stride or robots <= 8:
+        return _min_distance_all_frames(trajectory, max_elements)
+    device = trajectory.device
+    low, high = _upper_pairs(robots, str(device))
+    pairs = low.numel()
+    measured = torch.arange(0, samples, stride, device=device)
+    if int(measured[-1]) != samples - 1:
+        measured = torch.cat([measured, torch.tensor([samples - 1], device=device)])
+    segment_start, segment_end = measured[:-1], measured[1:]
+    x = trajectory[..., 0].contiguous()  # [K, B, n]
+    y = trajectory[..., 1].contiguous()
+    flat_x, flat_y = x.view(-1), y.view(-1)
+    step_length = torch.sqrt(_squared_norm(x[1:] - x[:-1], y[1:] - y[:-1]))  # [K-1, B, n]
+    path = torch.cat([step_length.new_zeros(1, batch, robots), step_length.cumsum(0)])  # from sample 0
+    segment_path = path[segment_end] - path[segment_start]  # [S-1, B, n]
+    offsets = torch.arange(1, stride, device=device)
+    per_team = measured.numel() * pairs
+    team_chunk = max(1, min(batch, max_elements // per_team))
+    pair_chunk = max(1, min(pairs, max_elements // (team_chunk * measured.numel())))
+    measured_x, measured_y = x[measured], y[measured]  # [S, B, n]
+    result = trajectory.new_full((batch,), float("inf"))  # squared
+    for b0 in range(0, batch, team_chunk):
+        teams = slice(b0, b0 + team_chunk)
+        chunk_x, chunk_y = measured_x[:, teams].contiguous(), measured_y[:, teams].contiguous()
+        pair_blocks = [(low[p0 : p0 + pair_chunk], high[p0 : p0 + pair_chunk]) for p0 in range(0, pairs, pair_chunk)]
+        kept = len(pair_blocks) == 1  # one block: keep its distances for the second pass
+        best = result[teams].clone()
+        distances = []
+        for block_low, block_high in pair_blocks:  # pass 1: the bound from the measured samples
+            squared = _pair_squared(chunk_x, chunk_y, block_low, block_high)  # [S, b, P']
+            best = torch.minimum(best, squared.amin(dim=(0, 2)))
+            if kept:
+                distances.append(squared)
+        bound = torch.sqrt(best)
+        threshold = (bound + 1e-5 * (1.0 + bound))[None, :, None]  # float rounding margin
+        for index, (block_low, block_high) in enumerate(pair_blocks):  # pass 2: segments that may dip below
+            squared = distances[index] if kept else _pair_squared(chunk_x, chunk_y, block_low, block_high)
+            distance = torch.sqrt(squared)
+            block_path = segment_path[:, teams]
+            motion = block_path.index_select(-1, block_low) + block_path.index_select(-1, block_high)
+            lower = torch.maximum(distance[:-1], distance[1:]) - motion
+            segment, team, pair = (lower < threshold).nonzero(as_tuple=True)
+            if segment.numel() == 0:
+                continue
+            frames = torch.minimum(segment_start[segment][:, None] + offsets, segment_end[segment][:, None])
+            row = (frames * batch + (team + b0)[:, None]) * robots  # [C, stride - 1]
+            first, second = row + block_low[pair][:, None], row + block_high[pair][:, None]
+            candidate = _squared_norm(
+                flat_x.take(second) - flat_x.take(first), flat_y.take(second) - flat_y.take(first)
+            ).amin(1)
+            best = best.scatter_reduce(0, team, candidate, reduce="amin")
+        result[teams] = best
+    broken = ~(torch.isfinite(x).all(dim=(0, 2)) & torch.isfinite(y).all(dim=(0, 2)))  # NaN between measured samples too
+    return torch.sqrt(torch.where(broken, float("nan"), result))
 
 
 def demonstration_metrics(trajectory: Tensor, goal: Tensor) -> dict[str, float]:

@@ -43,7 +43,8 @@ SWEEPS = REPO / "configs" / "sweeps"
 
 # A stand-in for `lemurs fit`: honours --run_root/--run_name/--ckpt_path, writes metrics.csv,
 # checkpoints/last.ckpt and summary.json, records every call (argv, pid, OMP_NUM_THREADS) in
-# $FAKE_FIT_CALLS, sleeps $FAKE_FIT_SLEEP seconds, and fails for --model.j_form=bogus.
+# the file given by --fake_calls, sleeps --fake_sleep seconds, and fails for --model.j_form=bogus.
+# (Options, not environment variables: a Ray task does not inherit the sweep's environment.)
 FAKE_FIT = textwrap.dedent(
     '''
     import json, os, sys, time
@@ -58,7 +59,7 @@ FAKE_FIT = textwrap.dedent(
             key, value = args[i][2:].split("=", 1); options[key] = value; i += 1
         else:
             options[args[i][2:]] = args[i + 1]; i += 2
-    with open(os.environ["FAKE_FIT_CALLS"], "a") as calls:
+    with open(options["fake_calls"], "a") as calls:
         calls.write(json.dumps({"argv": sys.argv[1:], "pid": os.getpid(), "threads": os.environ.get("OMP_NUM_THREADS")}) + "\\n")
     run_dir = os.path.join(options["run_root"], options["run_name"])
     if os.path.exists(run_dir) and options.get("ckpt_path") != "last":
@@ -68,7 +69,7 @@ FAKE_FIT = textwrap.dedent(
     if options.get("model.j_form") == "bogus":
         print("lemurs fit: error: invalid J form 'bogus'; valid: gyrator, general", file=sys.stderr)
         sys.exit(2)
-    time.sleep(float(os.environ.get("FAKE_FIT_SLEEP", "0")))
+    time.sleep(float(options.get("fake_sleep", "0")))
     steps = int(options.get("trainer.max_steps", 3))
     seed = int(options["seed_everything"])
     with open(os.path.join(run_dir, "metrics.csv"), "w") as metrics:
@@ -86,19 +87,18 @@ FAKE_FIT = textwrap.dedent(
 
 
 @pytest.fixture
-def fake_fit(tmp_path, monkeypatch):
+def fake_fit(tmp_path):
     """``(command, calls)``: the stand-in ``lemurs fit`` and a reader of its recorded calls."""
     script = tmp_path / "fake_fit.py"
     script.write_text(FAKE_FIT)
     calls_file = tmp_path / "calls.jsonl"
-    monkeypatch.setenv("FAKE_FIT_CALLS", str(calls_file))
 
     def calls() -> list[dict]:
         if not calls_file.exists():
             return []
         return [json.loads(line) for line in calls_file.read_text().splitlines()]
 
-    return [sys.executable, str(script)], calls
+    return [sys.executable, str(script), f"--fake_calls={calls_file}"], calls
 
 
 def write_spec(path: Path, spec: dict) -> Path:
@@ -171,14 +171,26 @@ def test_ablation_dry_run_counts_depths_and_j_forms(tmp_path):
     assert "--seed_everything=1" in deep["command"]
 
 
+@pytest.mark.parametrize("path", sorted(SWEEPS.glob("*.yaml")), ids=lambda p: p.stem)
+def test_every_shipped_sweep_spec_is_valid(path):
+    spec = load_spec(path)
+    assert spec.name == path.stem  # the default sweep directory sweeps/<name> matches the file
+    plans = plan_runs(spec)  # every config file exists
+    assert plans and len({plan.name for plan in plans}) == len(plans)
+
+
 def test_option_values_are_written_as_lemurs_fit_reads_them():
     assert format_option_value([8, 8]) == "[8, 8]"
     assert format_option_value([]) == "[]"
     assert format_option_value(None) == "null"
     assert format_option_value(True) == "true"
     assert format_option_value(1e-3) == "0.001"
+    for number in (1e-05, 2.5e-07, 3e20, float("inf")):
+        assert yaml.safe_load(format_option_value(number)) == number  # read back as a float
     assert format_option_value("general") == "general"
-    assert format_option_value({"hidden_features": [8]}) == '{"hidden_features": [8]}'
+    for value in ({"hidden_features": [8]}, [1e-05, None, "a b"], {"nested": {"x": [[], [2.5]]}}):
+        assert yaml.safe_load(format_option_value(value)) == value
+        assert "\n" not in format_option_value(value)
 
 
 def test_run_names_use_short_distinct_axis_labels():
@@ -343,6 +355,27 @@ def test_resume_skips_completed_runs_and_resumes_interrupted_ones(tmp_path, fake
     assert resumed["argv"][-4:] == ["--run_name", name, "--ckpt_path", "last"]
 
 
+def test_a_changed_spec_or_an_unreadable_index_is_kept_not_overwritten(tmp_path, fake_fit, capsys):
+    command, calls = fake_fit
+    path = write_spec(tmp_path / "spec.yaml", tiny_spec())
+    sweep_dir = tmp_path / "sweep"
+    run_sweep(path, sweep_dir=sweep_dir, command=command, progress=False)
+    original = path.read_text()
+    write_spec(path, tiny_spec(overrides={"trainer.max_steps": 5}))
+    result = run_sweep(path, sweep_dir=sweep_dir, command=command)
+    assert len(calls()) == 4 and result.counts == {"completed": 4}  # completed runs are not redone ...
+    assert "completed earlier with other options" in capsys.readouterr().err  # ... but the change is reported
+    assert (sweep_dir / "spec.previous-1.yaml").read_text() == original
+    assert (sweep_dir / "spec.yaml").read_text() == path.read_text()
+
+    (sweep_dir / "index.json").write_text("{not json")
+    result = run_sweep(path, sweep_dir=sweep_dir, command=command)
+    assert "is not valid JSON" in capsys.readouterr().err
+    assert (sweep_dir / "index.unreadable-1.json").read_text() == "{not json"
+    assert result.counts == {"completed": 4} and len(calls()) == 4  # statuses recovered from summary.json
+    assert load_index(sweep_dir)["counts"]["completed"] == 4
+
+
 def test_only_selects_runs_by_name_glob(tmp_path, fake_fit):
     command, calls = fake_fit
     path = write_spec(tmp_path / "spec.yaml", tiny_spec())
@@ -384,11 +417,10 @@ def test_ctrl_c_stops_the_children_and_the_index_says_which_runs_were_interrupte
         "import signal, sys\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored\n"
         "from lemurs.sweep import run_sweep\n"
-        f"result = run_sweep({str(path)!r}, sweep_dir={str(sweep_dir)!r}, jobs=2, command={command!r}, grace=5)\n"
+        f"result = run_sweep({str(path)!r}, sweep_dir={str(sweep_dir)!r}, jobs=2, command={command + ['--fake_sleep=60']!r}, grace=5)\n"
         "sys.exit(130 if result.interrupted else 0)\n"
     )
-    env = {**os.environ, "FAKE_FIT_SLEEP": "60"}
-    process = subprocess.Popen([sys.executable, str(driver)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    process = subprocess.Popen([sys.executable, str(driver)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + 60
     while len(calls()) < 2 and time.monotonic() < deadline:
         time.sleep(0.1)
@@ -474,6 +506,11 @@ def ray_head(monkeypatch):
         group = _ray_group(temp)
         yield address
     finally:
+        if group is None:  # started partly, or failed after starting
+            try:
+                group = _ray_group(temp)
+            except AssertionError:
+                group = None
         if group is not None:
             _stop_group(group)
         shutil.rmtree(temp, ignore_errors=True)
@@ -532,6 +569,36 @@ def test_ray_launcher_runs_every_run_as_a_task_on_an_existing_cluster(tmp_path, 
     # resumable there too: nothing runs a second time
     again = run_sweep(path, sweep_dir=sweep_dir, launcher="ray", ray_address=ray_head, command=command, progress=False)
     assert len(calls()) == 5 and again.counts == {"completed": 4, "failed": 1}
+
+    # Ctrl-C cancels the tasks, and a cancelled task stops its run's processes
+    sleepy_dir = tmp_path / "sleepy"
+    driver = tmp_path / "driver.py"
+    driver.write_text(
+        "import signal, sys\n"
+        "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+        "from lemurs.sweep import run_sweep\n"
+        f"result = run_sweep({str(path)!r}, sweep_dir={str(sleepy_dir)!r}, launcher='ray', ray_address={ray_head!r}, "
+        f"command={command + ['--fake_sleep=120']!r}, grace=5)\n"
+        "sys.exit(130 if result.interrupted else 0)\n"
+    )
+    process = subprocess.Popen([sys.executable, str(driver)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    deadline = time.monotonic() + 90
+    while len(calls()) < 7 and time.monotonic() < deadline:  # the cluster's 2 CPUs run 2 tasks at a time
+        time.sleep(0.2)
+    assert len(calls()) == 7, "two runs did not start on the cluster"
+    process.send_signal(signal.SIGINT)
+    output, _ = process.communicate(timeout=90)
+    assert process.returncode == 130, output
+    started = calls()[5:]
+    deadline = time.monotonic() + 20
+    while any(_alive(call["pid"]) for call in started) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not any(_alive(call["pid"]) for call in started)
+    index = load_index(sleepy_dir)
+    assert {e["status"] for e in index["runs"]} == {"interrupted"}  # submitted (running or queued), then stopped
+    for call in started:
+        name = call["argv"][call["argv"].index("--run_name") + 1]
+        assert "# lemurs sweep: run stopped" in (sleepy_dir / "runs" / f"{name}.log").read_text()
 
 
 def test_ray_launcher_names_an_unreachable_cluster(tmp_path, fake_fit):
@@ -595,10 +662,11 @@ def test_wandb_export_is_a_grid_sweep_whose_commands_match_the_local_runs(tmp_pa
         "model.j_form": {"values": ["gyrator", "general"]},
     }
     # the experiment config is passed once, before the fixed overrides, then ${args} (which win)
-    command = document["command"]
+    command = [str(Path(part).resolve()) if part.endswith(".yaml") else part for part in document["command"]]
     run_config = str(REPO / "configs" / "experiments" / "fixed_swapping-self_attention.yaml")
     assert command.index(run_config) < command.index("--trainer.max_steps=3000") < command.index("${args}")
-    assert command[-3:] == ["--run_root", str(tmp_path / "sweep" / "runs"), "--wandb_mode=online"]
+    assert command[-3] == "--run_root" and Path(command[-2]).resolve() == tmp_path / "sweep" / "runs"
+    assert command[-1] == "--wandb_mode=online"
 
     # every grid point, expanded the way wandb agent expands it, gives the local run's command
     plans = plan_runs(spec)
@@ -607,7 +675,7 @@ def test_wandb_export_is_a_grid_sweep_whose_commands_match_the_local_runs(tmp_pa
         combination = {"data.task": plan.task, "model.backbone": plan.backbone, "seed_everything": plan.seed, **plan.axes}
         argv = _agent_command(document, combination)
         local = plan.arguments(tmp_path / "sweep" / "runs")
-        configs = lambda args: [args[i + 1] for i, a in enumerate(args) if a == "--config"]  # noqa: E731
+        configs = lambda args: [str(Path(args[i + 1]).resolve()) for i, a in enumerate(args) if a == "--config"]  # noqa: E731
         assert configs(argv) == configs(local) == [str(REPO / "configs" / "base.yaml"), run_config]
         options = _options(argv)
         assert {k: v for k, v in options.items() if k != "wandb_mode"} == _options(local)
@@ -655,7 +723,8 @@ def _per_task_configs(tmp_path: Path, set_task: bool) -> dict:
 def test_wandb_export_of_run_configs_that_differ_sweeps_the_files(tmp_path):
     spec = load_spec(_per_task_configs(tmp_path, set_task=True))
     document = yaml.safe_load(export_wandb_sweep(spec, tmp_path / "wandb.yaml").read_text())
-    assert document["parameters"]["config"] == {"values": [str(tmp_path / "fixed_swapping.yaml"), str(tmp_path / "flocking.yaml")]}
+    files = [Path(value).resolve() for value in document["parameters"]["config"]["values"]]
+    assert files == [tmp_path / "fixed_swapping.yaml", tmp_path / "flocking.yaml"]
     assert "data.task" not in document["parameters"]  # the files set it
     command = document["command"]
     assert command.index("${args}") < command.index("--data.batch_size=8")  # fixed options beat any --config

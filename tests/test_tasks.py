@@ -545,3 +545,22 @@ def test_min_distance_in_chunks_for_large_teams():
     squared = offset.pow(2).sum(-1) + torch.eye(1024, dtype=torch.float64) * 1e18
     exact = squared.amin(dim=(0, 2, 3)).sqrt()
     assert torch.allclose(chunked.double(), exact, rtol=1e-5)
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_pruned_min_distance_equals_all_pairs_at_all_samples(name):
+    task = create_task(name, robots=24)
+    state, goal = task.sample_initial(6, torch.Generator().manual_seed(2))
+    trajectory = task.simulate_expert(state, goal, 120)
+    exact = common._min_distance_all_frames(trajectory)
+    assert torch.equal(min_inter_robot_distance(trajectory), exact)
+    assert torch.equal(min_inter_robot_distance(trajectory, max_elements=500, stride=5), exact)  # pair chunks
+    # a close encounter between two measured samples is found
+    walk = torch.randn(60, 3, 12, 4, generator=torch.Generator().manual_seed(0)).cumsum(0) * 0.2
+    walk[:, :, :, :2] += torch.arange(12.0)[:, None] * 5.0
+    walk[21, 1, 4, :2] = walk[21, 1, 7, :2] + torch.tensor([0.001, 0.0])  # sample 21 is not measured (stride 8)
+    found = min_inter_robot_distance(walk)
+    assert found[1].item() == pytest.approx(0.001, rel=1e-2)
+    assert torch.equal(found, common._min_distance_all_frames(walk))
+    walk[35, 2, 0, 1] = float("nan")  # NaN between measured samples still propagates
+    assert torch.isnan(min_inter_robot_distance(walk)[2]) and not torch.isnan(min_inter_robot_distance(walk)[0])

@@ -10,6 +10,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 import signal
 import struct
 import subprocess
@@ -342,10 +343,12 @@ def test_cli_reports_divergence_in_one_line(tmp_path: Path, monkeypatch, capsys)
         (["--model.backbone_options", "{hidden: 3}"], "cannot build a policy"),
         (["--data.robots", "5"], "robots must be even"),
         (["--trainer.inference_mode", "true"], "inference_mode must be false"),
+        (["--trainer.enable_checkpointing", "false"], "enable_checkpointing must not be false"),
+        (["--data.window", "30"], "the data config is invalid: window (30) is longer than the trajectories"),
     ],
 )
 def test_bad_config_fails_before_any_work(tmp_path: Path, extra: list[str], message: str) -> None:
-    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace("[", r"\[")) as caught:
+    with pytest.raises(ConfigError, match=re.escape(message)) as caught:
         fit(tiny(tmp_path, *extra))
     if "backbone" in message and "valid" in message:
         assert "self_attention" in str(caught.value)
@@ -518,3 +521,26 @@ def test_ddp_with_two_cpu_processes(tmp_path: Path) -> None:
     assert summary["status"] == "completed" and summary["steps"] == 4
     assert steps_of(read_metrics(runs[0])) == list(range(4))
     assert read_checkpoint(runs[0] / "checkpoints" / "last.ckpt")["global_step"] == 4
+
+
+# ---------------------------------------------------------------------------------------
+# Benchmarks (tiny smoke runs; the real numbers come from `lemurs bench`)
+# ---------------------------------------------------------------------------------------
+
+
+def test_train_step_and_rollout_benchmarks_run(tmp_path: Path) -> None:
+    from lemurs.bench import main as bench_main
+
+    output = tmp_path / "train-step.json"
+    assert bench_main(["train-step", "--repeats", "1", "--batch", "4", "--lightning", "--in-process", "--json", str(output)]) == 0
+    rows = json.loads(output.read_text())["rows"]
+    assert [(row["mode"], row["batch"]) for row in rows] == [("eager", 4), ("lightning", 4)]
+    assert all(row["ms"] > 0 and row["parameters"] == 2208 and row["window"] == 5 for row in rows)
+    output = tmp_path / "rollout.json"
+    arguments = ["rollout", "--repeats", "1", "--robots", "4", "8", "--steps", "5", "--in-process", "--json", str(output)]
+    assert bench_main(arguments) == 0
+    rows = json.loads(output.read_text())["rows"]
+    assert [(row["task"], row["robots"]) for row in rows] == [
+        ("fixed_swapping", 4), ("fixed_swapping", 8), ("time_varying_swapping", 4), ("time_varying_swapping", 8)
+    ]  # fmt: skip
+    assert all(row["finite"] and row["us_per_robot_step"] > 0 for row in rows)

@@ -2,7 +2,8 @@
 # paper_comparison.yaml) sized for a 2-core CPU: 2 000 steps instead of 10 000, batches of 100
 # windows (the released code's size) instead of 200, 100 validation windows instead of 200,
 # validated every 100 steps so the curves have 20 points, and two runs at a time with one
-# thread each (OMP_NUM_THREADS = cores // jobs). Roughly an hour on two cores.
+# thread each (OMP_NUM_THREADS = cores // jobs). About an hour on two cores, estimated from
+# the spec's 45-70 ms per training step at batch 100 (not a measured full run).
 #
 #   lemurs sweep configs/sweeps/paper_comparison_cpu.yaml           # jobs: 2 below; --jobs overrides
 #   lemurs compare sweeps/paper_comparison_cpu

@@ -1,0 +1,164 @@
+"""One training step of every registered backbone: the rollout of a demonstration window
+with Euler (5 samples by default), the MSE loss against it, backward, and one Adam step, at
+batch 100 and n = 4 on fixed swapping. Median wall time per step (``ms``), median CPU time of
+this process per step (``cpu_ms``: on a busy machine it stays close to what an idle one's wall
+time would be, for one thread) and peak RSS; each backbone runs in a fresh ``spawn``
+subprocess so that peak RSS figures do not mix (``--in-process`` runs them all here instead).
+
+Reference: the authors' released code needs 64–79 ms (MLP), 67–75 ms (GNN) and 86–92 ms
+(GNNSA) per step at batch 100, n = 4; the target is at least 5× faster for each. ``--profile``
+prints where the time of the steps goes (``torch.profiler``, operators by self CPU time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+from typing import Any
+
+#: The released code's step times in ms (batch 100, n = 4), low and high.
+REFERENCE_MS: dict[str, tuple[float, float]] = {"mlp": (64.0, 79.0), "gnn": (67.0, 75.0), "gnnsa": (86.0, 92.0)}
+#: How much faster than the reference's fastest step each backbone should be.
+TARGET_SPEEDUP = 5.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--backbones", nargs="+", default=None, help="backbones to time (default every registered one)")
+    parser.add_argument("--batch", type=int, default=100, help="windows per step (default 100)")
+    parser.add_argument("--robots", type=int, default=4, help="team size n (default 4)")
+    parser.add_argument("--window", type=int, default=5, help="samples per window, start included (default 5)")
+    parser.add_argument("--task", default="fixed_swapping", help="task the windows come from (default fixed_swapping)")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed steps before timing (default 2)")
+    parser.add_argument("--profile", action="store_true", help="print a torch.profiler table of the timed steps per backbone")
+    parser.add_argument("--in-process", action="store_true", help="run every backbone in this process (peak RSS then accumulates)")
+
+
+def build_policy(backbone: str, task: str, robots: int):
+    """The policy ``lemurs fit`` would train, with the roles that share weights tied."""
+    from lemurs.backbones import backbone_class
+    from lemurs.head import create_policy
+
+    policy = create_policy(backbone, task, robots=robots)
+    tie = getattr(backbone_class(backbone), "tie_roles", None)
+    if tie is not None:  # idempotent: a no-op where the head ties the roles itself
+        tie(policy.r_encoder, policy.j_encoder, policy.h_encoder)
+    return policy
+
+
+def measure_backbone(
+    backbone: str, task: str, robots: int, batch: int, window: int, threads: int, repeats: int, warmup: int, profile: bool
+) -> dict[str, Any]:
+    """Time training steps of ``backbone`` in this process."""
+    import statistics
+    import time
+
+    import torch
+
+    from lemurs.bench import current_rss_mb, peak_rss_mb
+
+    torch.set_num_threads(threads)
+    torch.manual_seed(0)
+    policy = build_policy(backbone, task, robots)
+    start, goal = policy.task.sample_initial(batch, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        target = policy.task.simulate_expert(start, goal, window - 1)
+    optimizer = torch.optim.Adam(policy.parameters(), lr=1e-3)
+    rss_before = current_rss_mb()
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        trajectory = policy.rollout(start, goal, window - 1, solver="euler")
+        loss = (trajectory - target).pow(2).mean()
+        loss.backward()
+        optimizer.step()
+
+    for _ in range(warmup):
+        step()
+    wall, cpu = [], []
+    for _ in range(repeats):
+        wall_start, cpu_start = time.perf_counter(), time.process_time()
+        step()
+        wall.append(time.perf_counter() - wall_start)
+        cpu.append(time.process_time() - cpu_start)
+    median = statistics.median(wall)
+    row: dict[str, Any] = {
+        "backbone": policy.backbone_name,
+        "parameters": policy.num_parameters(),
+        "j_form": policy.j_form,
+        "batch": batch,
+        "robots": robots,
+        "window": window,
+        "ms": 1000.0 * median,
+        "min_ms": 1000.0 * min(wall),
+        "cpu_ms": 1000.0 * statistics.median(cpu),
+        "rss_before_mb": rss_before,
+        "peak_rss_mb": peak_rss_mb(),
+    }
+    reference = REFERENCE_MS.get(policy.backbone_name)
+    if reference is not None and (batch, robots, window) == (100, 4, 5):
+        target_ms = reference[0] / TARGET_SPEEDUP
+        row.update(
+            reference_ms=f"{reference[0]:g}-{reference[1]:g}",
+            target_ms=target_ms,
+            speedup=reference[0] / row["ms"],
+            meets_target="yes" if row["ms"] <= target_ms else "NO",
+        )
+    row["threads"] = torch.get_num_threads()
+    if profile:
+        from torch.profiler import ProfilerActivity
+        from torch.profiler import profile as torch_profile
+
+        with torch_profile(activities=[ProfilerActivity.CPU]) as profiler:
+            for _ in range(max(repeats, 1)):
+                step()
+        table = profiler.key_averages().table(sort_by="self_cpu_time_total", row_limit=20)
+        row["profile"] = f"{policy.backbone_name}, {max(repeats, 1)} steps:\n{table}"
+    return row
+
+
+def _child(queue: Any, arguments: tuple[Any, ...]) -> None:
+    try:
+        queue.put(("ok", measure_backbone(*arguments)))
+    except BaseException as error:  # report, do not hang the parent
+        queue.put(("error", f"{type(error).__name__}: {error}"))
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    from lemurs.backbones import BACKBONES
+    from lemurs.tasks import TASKS
+
+    names = [BACKBONES.resolve(name) for name in (args.backbones or BACKBONES.names())]
+    task = TASKS.resolve(args.task)
+    for option, value, least in (
+        ("--batch", args.batch, 1),
+        ("--robots", args.robots, 1),
+        ("--window", args.window, 2),
+        ("--repeats", args.repeats, 1),
+        ("--warmup", args.warmup, 0),
+    ):
+        if value < least:
+            raise SystemExit(f"lemurs bench backbones: {option} must be at least {least}, got {value}")
+    rows = []
+    context = multiprocessing.get_context("spawn")
+    for name in names:
+        arguments = (name, task, args.robots, args.batch, args.window, args.threads, args.repeats, args.warmup, args.profile)
+        if args.in_process:
+            rows.append(measure_backbone(*arguments))
+            continue
+        queue = context.Queue()
+        process = context.Process(target=_child, args=(queue, arguments))
+        process.start()
+        status, payload = queue.get()
+        process.join()
+        if status != "ok":
+            raise RuntimeError(f"backbone {name!r} failed: {payload}")
+        rows.append(payload)
+    for row in rows:
+        profile = row.pop("profile", None)
+        if profile:
+            print(profile)
+    print(
+        "reference: the released code's 64-79 ms (MLP), 67-75 ms (GNN), 86-92 ms (GNNSA) per step at batch 100, "
+        f"n = 4; target: {TARGET_SPEEDUP:g}x faster than the fastest of each"
+    )
+    return rows

@@ -1,0 +1,110 @@
+"""Closed-loop rollouts without gradients: ``policy.rollout`` for 250 steps (10 s at T = 0.04).
+
+For each task (default fixed and time-varying swapping) and team size (default n = 4, 16,
+64, 256, 1024), one batch of teams (default 1) is rolled out from the task's evaluation
+starts under ``torch.no_grad`` with the policy's solver (Euler). Reported: the median wall
+time, the time per robot-step (seconds / (steps × robots × teams)), and the peak RSS of a
+fresh ``spawn`` subprocess per case. The policy is the untrained self-attention policy
+(seeded) unless ``--checkpoint`` gives a trained one; the head's cost is O(edges), so a
+trained policy differs only through the time-varying graphs it produces.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+from typing import Any
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--robots", type=int, nargs="+", default=[4, 16, 64, 256, 1024], help="team sizes")
+    parser.add_argument(
+        "--tasks", nargs="+", default=["fixed_swapping", "time_varying_swapping"], help="tasks (default both swappings)"
+    )
+    parser.add_argument("--steps", type=int, default=250, help="rollout steps (default 250)")
+    parser.add_argument("--teams", type=int, default=1, help="teams rolled out together (default 1)")
+    parser.add_argument("--backbone", default="self_attention", help="backbone of the untrained policy")
+    parser.add_argument("--checkpoint", default=None, help="a trained policy checkpoint instead")
+    parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
+
+
+def measure_case(
+    task_name: str, robots: int, steps: int, teams: int, backbone: str, checkpoint: str | None, threads: int, repeats: int
+) -> dict[str, Any]:
+    """Time one no-grad rollout case in this process."""
+    import torch
+
+    from lemurs.bench import current_rss_mb, median_time, peak_rss_mb
+    from lemurs.head import create_policy
+    from lemurs.tasks import create_task
+
+    torch.set_num_threads(threads)
+    task = create_task(task_name, robots=robots)
+    if checkpoint is not None:
+        from lemurs.checkpoints import load_policy
+
+        trained = load_policy(checkpoint)
+        config = dict(trained.config)
+        config["task"] = {**config["task"], "name": task_name, "robots": robots}
+        policy = create_policy(**config)
+        policy.load_state_dict(trained.state_dict())
+    else:
+        torch.manual_seed(0)
+        policy = create_policy(backbone, task)
+    policy.eval()
+    state, goal = task.sample_evaluation_initial(teams, torch.Generator().manual_seed(0))
+    rss_before = current_rss_mb()
+    final: dict[str, torch.Tensor] = {}
+
+    def rollout() -> None:
+        with torch.no_grad():
+            final["trajectory"] = policy.rollout(state, goal, steps)
+
+    median, times = median_time(rollout, repeats=repeats, warmup=1 if robots <= 64 else 0)
+    trajectory = final["trajectory"]
+    return {
+        "task": task.name,
+        "robots": robots,
+        "teams": teams,
+        "steps": steps,
+        "solver": policy.solver,
+        "seconds": median,
+        "min_seconds": min(times),
+        "us_per_robot_step": 1e6 * median / (steps * robots * teams),
+        "ms_per_step": 1000.0 * median / steps,
+        "finite": bool(torch.isfinite(trajectory).all()),
+        "rss_before_mb": rss_before,
+        "peak_rss_mb": peak_rss_mb(),
+        "threads": torch.get_num_threads(),
+    }
+
+
+def _child(queue: Any, arguments: tuple[Any, ...]) -> None:
+    try:
+        queue.put(("ok", measure_case(*arguments)))
+    except BaseException as error:  # report, do not hang the parent
+        queue.put(("error", f"{type(error).__name__}: {error}"))
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    from lemurs.backbones import BACKBONES
+    from lemurs.tasks import TASKS
+
+    backbone = BACKBONES.resolve(args.backbone)
+    rows = []
+    context = multiprocessing.get_context("spawn")
+    for task in [TASKS.resolve(name) for name in args.tasks]:
+        for robots in args.robots:
+            arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats)
+            if args.in_process:
+                rows.append(measure_case(*arguments))
+                continue
+            queue = context.Queue()
+            process = context.Process(target=_child, args=(queue, arguments))
+            process.start()
+            status, payload = queue.get()
+            process.join()
+            if status != "ok":
+                raise RuntimeError(f"rollout case {task} n={robots} failed: {payload}")
+            rows.append(payload)
+    return rows

@@ -1,0 +1,187 @@
+"""One training step: the window rollout (Euler, spec §4), the loss, backward and Adam.
+
+Exactly what :meth:`lemurs.training.LemursModule.training_step` computes, timed on batches of
+expert windows (default: 100 and 200 windows of 5 samples, n = 4, self-attention, fixed
+swapping). ``--lightning`` adds rows timed inside a Lightning ``Trainer`` (the per-step cost
+``lemurs fit`` really pays: loop hooks, logging, the divergence checks). Each case runs in a
+fresh ``spawn`` subprocess so that the peak RSS figures do not mix. Reference: the paper's
+released code takes about 64–92 ms per step at batch 100 for the baselines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import statistics
+import time
+import warnings
+from typing import Any
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--batch", type=int, nargs="+", default=[100, 200], help="windows per batch (default 100 200)")
+    parser.add_argument("--window", type=int, default=5, help="samples per window (default 5)")
+    parser.add_argument("--robots", type=int, default=4, help="team size (default 4)")
+    parser.add_argument("--backbones", nargs="+", default=["self_attention"], help="backbones (default self_attention)")
+    parser.add_argument("--task", default="fixed_swapping", help="task (default fixed_swapping)")
+    parser.add_argument("--solver", default="euler", help="ODE solver (default euler)")
+    parser.add_argument("--lightning", action="store_true", help="also time the step inside a Lightning Trainer")
+    parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
+
+
+def expert_windows(task_name: str, robots: int, batch: int, window: int, seed: int = 0) -> dict[str, Any]:
+    """A batch of ``batch`` windows cut at random times from expert trajectories of 250 samples.
+
+    Shapes:
+        returns ``{"trajectory": [window, batch, robots, 4], "goal": [batch, robots, 4]}``
+    """
+    import torch
+
+    from lemurs.tasks import create_task
+
+    task = create_task(task_name, robots=robots)
+    generator = torch.Generator().manual_seed(seed)
+    state, goal = task.sample_initial(batch, generator)
+    trajectory = task.simulate_expert(state, goal, steps=task.samples - 1)  # [K, batch, n, 4]
+    start = torch.randint(0, task.samples - window + 1, (batch,), generator=generator)
+    time_index = start[None, :] + torch.arange(window)[:, None]  # [window, batch]
+    windows = trajectory[time_index, torch.arange(batch)[None, :]]
+    return {"trajectory": windows.contiguous(), "goal": goal}
+
+
+def _module(backbone: str, task: str, robots: int, solver: str) -> Any:
+    import torch
+
+    from lemurs.training import LemursModule
+
+    torch.manual_seed(0)
+    return LemursModule(backbone=backbone, task=task, robots=robots, solver=solver)
+
+
+def measure_eager(backbone: str, task: str, robots: int, batch: int, window: int, solver: str, threads: int, repeats: int) -> dict[str, Any]:
+    """Median time of ``compute_loss`` + ``backward`` + ``Adam.step`` in this process."""
+    import torch
+
+    from lemurs.bench import current_rss_mb, median_time, peak_rss_mb
+
+    torch.set_num_threads(threads)
+    windows = expert_windows(task, robots, batch, window)
+    module = _module(backbone, task, robots, solver)
+    optimizer = module.configure_optimizers()
+    rss_before = current_rss_mb()
+
+    def step() -> None:
+        loss, _ = module.compute_loss(windows)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    median, times = median_time(step, repeats=repeats, warmup=2)
+    return _row("eager", backbone, task, robots, batch, window, solver, median, times, rss_before, peak_rss_mb(), module)
+
+
+def measure_lightning(backbone: str, task: str, robots: int, batch: int, window: int, solver: str, threads: int, repeats: int) -> dict[str, Any]:
+    """Median per-step time inside ``Trainer.fit`` (hooks, logging and checks included)."""
+    import lightning.pytorch as pl
+    import torch
+
+    from lemurs.bench import current_rss_mb, peak_rss_mb
+
+    torch.set_num_threads(threads)
+    windows = expert_windows(task, robots, batch, window)
+    module = _module(backbone, task, robots, solver)
+    warmup = 2
+
+    class StepTimer(pl.Callback):
+        def __init__(self) -> None:
+            self.times: list[float] = []
+            self._start = 0.0
+
+        def on_train_batch_start(self, trainer: Any, pl_module: Any, batch: Any, batch_idx: int) -> None:
+            self._start = time.perf_counter()
+
+        def on_train_batch_end(self, trainer: Any, pl_module: Any, outputs: Any, batch: Any, batch_idx: int) -> None:
+            self.times.append(time.perf_counter() - self._start)
+
+    class Repeat(torch.utils.data.IterableDataset):
+        def __iter__(self):
+            while True:
+                yield windows
+
+    timer = StepTimer()
+    trainer = pl.Trainer(
+        max_steps=warmup + repeats,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        inference_mode=False,
+        limit_val_batches=0,
+        accelerator="cpu",
+        devices=1,
+        callbacks=[timer],
+    )
+    rss_before = current_rss_mb()
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*no `val_dataloader`")  # training steps only
+        trainer.fit(module, train_dataloaders=torch.utils.data.DataLoader(Repeat(), batch_size=None))
+    times = timer.times[warmup:]
+    return _row("lightning", backbone, task, robots, batch, window, solver, statistics.median(times), times, rss_before, peak_rss_mb(), module)
+
+
+def _row(mode: str, backbone: str, task: str, robots: int, batch: int, window: int, solver: str, median: float,
+         times: list[float], rss_before: float, peak: float, module: Any) -> dict[str, Any]:  # fmt: skip
+    import torch
+
+    return {
+        "mode": mode,
+        "backbone": backbone,
+        "task": task,
+        "robots": robots,
+        "batch": batch,
+        "window": window,
+        "solver": solver,
+        "ms": 1000.0 * median,
+        "min_ms": 1000.0 * min(times),
+        "windows_per_s": batch / median,
+        "parameters": module.policy.num_parameters(),
+        "rss_before_mb": rss_before,
+        "peak_rss_mb": peak,
+        "threads": torch.get_num_threads(),
+    }
+
+
+MEASURES = {"eager": measure_eager, "lightning": measure_lightning}
+
+
+def _child(queue: Any, mode: str, arguments: tuple[Any, ...]) -> None:
+    try:
+        queue.put(("ok", MEASURES[mode](*arguments)))
+    except BaseException as error:  # report, do not hang the parent
+        queue.put(("error", f"{type(error).__name__}: {error}"))
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    from lemurs.backbones import BACKBONES
+    from lemurs.tasks import TASKS
+
+    task = TASKS.resolve(args.task)
+    modes = ["eager", "lightning"] if args.lightning else ["eager"]
+    context = multiprocessing.get_context("spawn")
+    rows = []
+    for backbone in [BACKBONES.resolve(name) for name in args.backbones]:
+        for batch in args.batch:
+            for mode in modes:
+                arguments = (backbone, task, args.robots, batch, args.window, args.solver, args.threads, args.repeats)
+                if args.in_process:
+                    rows.append(MEASURES[mode](*arguments))
+                    continue
+                queue = context.Queue()
+                process = context.Process(target=_child, args=(queue, mode, arguments))
+                process.start()
+                status, payload = queue.get()
+                process.join()
+                if status != "ok":
+                    raise RuntimeError(f"train-step case {backbone} batch={batch} ({mode}) failed: {payload}")
+                rows.append(payload)
+    return rows

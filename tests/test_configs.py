@@ -1,0 +1,135 @@
+"""Every shipped config (``configs/**/*.yaml`` except sweeps) parses and trains, tiny-sized.
+
+Each config is stacked the way its header says (``configs/base.yaml`` first, then the file;
+``base.yaml`` and ``quickstart.yaml`` alone), shrunk with a tiny override (2 steps, 4
+trajectories of 20 samples, batches of 8) and run in-process. The run's resolved
+``config.yaml`` must carry every value the file sets, so a key that is silently dropped fails.
+The paper-protocol values of the experiment configs are checked on the resolved config.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from lemurs.backbones import list_backbones
+from lemurs.training import cli_main, fit
+
+REPOSITORY = Path(__file__).resolve().parents[1]
+CONFIGS = REPOSITORY / "configs"
+BASE = CONFIGS / "base.yaml"
+STANDALONE = {"base.yaml", "quickstart.yaml"}
+TASKS = ("fixed_swapping", "time_varying_swapping", "flocking")
+PAPER_BACKBONES = ("self_attention", "mlp", "gnn", "gnnsa")
+#: The tiny override: keys it sets are not compared with the config file's values.
+TINY = {
+    "trainer.max_steps": "2",
+    "trainer.limit_val_batches": "1",
+    "trainer.enable_progress_bar": "false",
+    "trainer.enable_model_summary": "false",
+    "data.trajectories": "4",
+    "data.samples": "20",
+    "data.batch_size": "8",
+    "data.eval_windows": "8",
+}
+
+
+def shipped_configs() -> list[Path]:
+    return sorted(p for p in CONFIGS.rglob("*.yaml") if "sweeps" not in p.relative_to(CONFIGS).parts)
+
+
+def stack(path: Path) -> list[str]:
+    return ["--config", str(path)] if path.name in STANDALONE else ["--config", str(BASE), "--config", str(path)]
+
+
+def leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if isinstance(tree, dict) and tree:
+        found: dict[str, Any] = {}
+        for key, value in tree.items():
+            found.update(leaves(value, f"{prefix}{key}."))
+        return found
+    return {prefix[:-1]: tree}
+
+
+def resolved_config(arguments: list[str], capsys: pytest.CaptureFixture) -> dict[str, Any]:
+    with pytest.raises(SystemExit) as caught:
+        cli_main(["fit", *arguments, "--print_config"])
+    assert caught.value.code == 0
+    return yaml.safe_load(capsys.readouterr().out)
+
+
+def test_every_task_and_paper_backbone_has_an_experiment_config() -> None:
+    names = {p.stem for p in (CONFIGS / "experiments").glob("*.yaml")}
+    assert names >= {f"{task}-{backbone}" for task in TASKS for backbone in PAPER_BACKBONES}
+    assert {p.stem for p in (CONFIGS / "tasks").glob("*.yaml")} >= set(TASKS)
+    assert (CONFIGS / "quickstart.yaml").is_file()
+
+
+@pytest.mark.parametrize("path", shipped_configs(), ids=lambda p: str(p.relative_to(CONFIGS)))
+def test_config_trains_a_few_steps(path: Path, tmp_path_factory: pytest.TempPathFactory) -> None:
+    content = yaml.safe_load(path.read_text()) or {}
+    backbone = (content.get("model") or {}).get("backbone")
+    if backbone is not None and backbone not in list_backbones():
+        pytest.fail(f"{path.name} names backbone {backbone!r}, which is not registered: {list_backbones()}")
+    tmp_path = tmp_path_factory.mktemp(path.stem)
+    cache = tmp_path_factory.getbasetemp() / "config-datasets"  # shared: one dataset per task
+    overrides = [f"--{key}={value}" for key, value in TINY.items()]
+    arguments = [
+        *stack(path),
+        *overrides,
+        "--run_root", str(tmp_path / "runs"),
+        "--wandb_mode", "disabled",
+        "--data.cache_dir", str(cache),
+    ]  # fmt: skip
+    summary = fit(arguments)
+    assert summary["status"] == "completed" and summary["steps"] == 2
+    assert summary["final_val_loss"] is not None and summary["untrained_val_loss"] is not None
+    run_dir = Path(summary["run_dir"])
+    written = leaves(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    for key, value in leaves(content).items():
+        if key in TINY or key in {"run_root", "run_name", "wandb_mode", "data.cache_dir"}:
+            continue
+        assert key in written, f"{path.name}: {key} is not part of the resolved config"
+        assert written[key] == value, f"{path.name}: {key} = {written[key]!r} in the run, {value!r} in the file"
+    assert json.loads((run_dir / "summary.json").read_text()) == summary
+
+
+@pytest.mark.parametrize("task", TASKS)
+@pytest.mark.parametrize("backbone", PAPER_BACKBONES)
+def test_experiment_configs_follow_the_paper_protocol(task: str, backbone: str, capsys) -> None:
+    config = resolved_config(stack(CONFIGS / "experiments" / f"{task}-{backbone}.yaml"), capsys)
+    assert config["model"]["backbone"] == backbone and config["data"]["task"] == task
+    assert config["trainer"]["max_steps"] == 10000 and config["model"]["lr"] == 0.001
+    assert config["model"]["solver"] == "euler" and config["model"]["hops"] == 1
+    data = config["data"]
+    assert (data["robots"], data["trajectories"], data["samples"], data["step"]) == (4, 400, 250, 0.04)
+    assert (data["window"], data["window_stride"], data["batch_size"], data["resample_every"]) == (5, None, 200, 100)
+    assert config["trainer"]["inference_mode"] is False and config["trainer"]["enable_progress_bar"] is True
+
+
+def test_base_config_is_the_paper_protocol_and_checkpoints_periodically(capsys) -> None:
+    config = resolved_config(["--config", str(BASE)], capsys)
+    assert config["trainer"]["max_steps"] == 10000 and config["model"]["lr"] == 0.001
+    assert config["data"]["batch_size"] == 200 and config["data"]["resample_every"] == 100
+    assert config["data"]["window"] == 5 and config["model"]["solver"] == "euler"
+    assert config["checkpoint_every"] > 0 and config["trainer"]["log_every_n_steps"] == 1
+    assert config["trainer"]["check_val_every_n_epoch"] is None
+
+
+def test_quickstart_is_self_attention_on_fixed_swapping_with_four_robots(capsys) -> None:
+    config = resolved_config(["--config", str(CONFIGS / "quickstart.yaml")], capsys)
+    assert config["model"]["backbone"] == "self_attention"
+    assert config["data"]["task"] == "fixed_swapping" and config["data"]["robots"] == 4
+    assert config["trainer"]["max_steps"] <= 3000  # CPU-sized
+
+
+@pytest.mark.slow
+def test_quickstart_reaches_a_tenth_of_the_untrained_validation_loss(tmp_path: Path) -> None:
+    """The real quickstart (minutes on 2 CPU cores): run with ``pytest -m slow``."""
+    summary = fit(["--config", str(CONFIGS / "quickstart.yaml"), "--run_root", str(tmp_path), "--wandb_mode", "disabled"])
+    assert summary["status"] == "completed"
+    assert summary["best_val_loss"] <= summary["untrained_val_loss"] / 10

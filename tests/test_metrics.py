@@ -1,0 +1,193 @@
+"""Metric functions of :mod:`lemurs.metrics` against hand-computed cases."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from lemurs.metrics import (
+    along_trajectory,
+    energy_nonincreasing_fraction,
+    final_goal_distance,
+    goal_reached,
+    policy_energy,
+    policy_matching_error,
+    proximity,
+    resolve_goal_reference,
+    summarise,
+    trajectory_loss,
+)
+from lemurs.tasks.common import min_inter_robot_distance
+
+
+def team(positions: list[list[list[float]]]) -> torch.Tensor:
+    """A one-trial trajectory ``[samples, 1, robots, 4]`` from positions ``[samples][robots][x, y]``."""
+    position = torch.tensor(positions, dtype=torch.float32)
+    return torch.cat([position, torch.zeros_like(position)], dim=-1).unsqueeze(1)
+
+
+# -- test loss -----------------------------------------------------------------------------
+
+
+def test_trajectory_loss_normalised_by_team_size() -> None:
+    expert = torch.zeros(3, 1, 2, 4)
+    learned = expert.clone()
+    learned[1, 0, 0, 0] = 1.0  # sample 1: robot 0, x off by 1 -> squared error 1
+    learned[2, 0, 1, 2] = 2.0  # sample 2: robot 1, vx off by 2 -> squared error 4
+    # (1/K) Σ_{r=1..K} Σ_i ‖·‖² = (1 + 4) / 2 = 2.5; / n = 1.25
+    assert trajectory_loss(learned, expert).item() == pytest.approx(1.25)
+    assert trajectory_loss(learned, expert, per_robot=False).item() == pytest.approx(2.5)
+    assert trajectory_loss(learned, expert, include_start=True).item() == pytest.approx(5 / 3 / 2)
+
+
+def test_trajectory_loss_is_per_trial_and_checks_shapes() -> None:
+    expert = torch.zeros(2, 3, 4, 4)
+    learned = expert.clone()
+    learned[1, 2] = 1.0  # trial 2: every coordinate of every robot off by 1 -> 16 / 4 = 4
+    assert trajectory_loss(learned, expert).tolist() == pytest.approx([0.0, 0.0, 4.0])
+    with pytest.raises(ValueError, match="shape"):
+        trajectory_loss(learned, expert[:, :2])
+    with pytest.raises(ValueError, match="samples, trials, robots, 4"):
+        trajectory_loss(learned[0], expert[0])
+
+
+# -- goals ---------------------------------------------------------------------------------
+
+
+def test_final_goal_distance_mean_and_max_over_robots() -> None:
+    trajectory = team([[[9.0, 9.0], [1.0, 1.0]], [[3.0, 4.0], [1.0, 1.0]]])
+    goal = torch.zeros(1, 2, 4)
+    goal[0, 1, :2] = 1.0
+    mean, largest = final_goal_distance(trajectory, goal)
+    assert mean.item() == pytest.approx(2.5)  # robot 0 is 5 m from the origin, robot 1 on its goal
+    assert largest.item() == pytest.approx(5.0)
+
+
+def test_goal_reached_every_robot_within_tolerance() -> None:
+    trajectory = team([[[0.1, 0.0], [0.0, 0.25]]])
+    goal = torch.zeros(1, 2, 4)
+    assert not goal_reached(trajectory, goal, tolerance=0.2).item()  # robot 1 is 0.25 m away
+    assert goal_reached(trajectory, goal, tolerance=0.3).item()
+    assert goal_reached(trajectory, goal, tolerance=0.25).item()  # within means <=
+    diverged = trajectory.clone()
+    diverged[-1, 0, 0, 0] = float("nan")
+    assert not goal_reached(diverged, goal, tolerance=100.0).item()
+    with pytest.raises(ValueError, match="tolerance"):
+        goal_reached(trajectory, goal, tolerance=-1.0)
+
+
+def test_goal_reached_by_the_centroid_for_a_shared_goal() -> None:
+    trajectory = team([[[1.0, 0.0], [-1.0, 0.0]]])  # a flock of two around the origin
+    goal = torch.zeros(1, 2, 4)
+    assert resolve_goal_reference("auto", goal) == "centroid"
+    assert goal_reached(trajectory, goal, tolerance=0.1, reference="centroid").item()
+    assert not goal_reached(trajectory, goal, tolerance=0.1, reference="robot").item()
+    own_goals = goal.clone()
+    own_goals[0, 0, 0] = 3.0
+    assert resolve_goal_reference("auto", own_goals) == "robot"
+    with pytest.raises(ValueError, match="valid choices: auto, robot, centroid"):
+        resolve_goal_reference("nearest", goal)
+
+
+# -- proximity -----------------------------------------------------------------------------
+
+
+def test_minimum_distance_and_close_pairs_by_hand() -> None:
+    trajectory = team(
+        [
+            [[0.0, 0.0], [1.0, 0.0], [0.0, 5.0]],
+            [[0.0, 0.0], [0.05, 0.0], [0.0, 5.0]],  # pair {0, 1} at 0.05 m
+            [[0.0, 0.0], [0.08, 0.0], [0.0, 5.0]],  # ... still close: counts once
+            [[0.0, 0.0], [3.0, 4.0], [3.0, 4.09]],  # pair {1, 2} at 0.09 m
+        ]
+    )
+    minimum, pairs = proximity(trajectory, collision_distance=0.1)
+    assert minimum.item() == pytest.approx(0.05, abs=1e-6)
+    assert pairs.item() == 2
+    assert proximity(trajectory, collision_distance=0.06)[1].item() == 1
+    assert proximity(trajectory, collision_distance=0.05)[1].item() == 0  # strictly closer
+
+
+def test_proximity_in_chunks_matches_the_dense_computation() -> None:
+    generator = torch.Generator().manual_seed(0)
+    trajectory = torch.randn(17, 3, 9, 4, generator=generator) * 2.0
+    minimum, pairs = proximity(trajectory, collision_distance=0.5)
+    small_minimum, small_pairs = proximity(trajectory, collision_distance=0.5, max_elements=50)
+    assert torch.allclose(minimum, small_minimum)
+    assert torch.equal(pairs, small_pairs)
+    assert torch.allclose(minimum, min_inter_robot_distance(trajectory), atol=1e-6)
+    # brute force over every pair and sample
+    positions = trajectory[..., :2]
+    distance = torch.cdist(positions, positions)  # [t, b, n, n]
+    upper = torch.ones(9, 9, dtype=torch.bool).triu(1)
+    close = ((distance < 0.5) & upper).any(0).sum((1, 2))
+    assert torch.equal(pairs, close)
+    assert int(pairs.sum()) > 0
+
+
+def test_proximity_of_a_diverged_trial_is_nan() -> None:
+    trajectory = torch.zeros(3, 2, 3, 4)
+    trajectory[..., 0] = torch.arange(3.0)
+    trajectory[1, 1, 2, 0] = float("nan")
+    minimum, _ = proximity(trajectory)
+    assert minimum[0].item() == pytest.approx(1.0)
+    assert math.isnan(minimum[1].item())
+
+
+# -- energy --------------------------------------------------------------------------------
+
+
+def test_energy_nonincreasing_fraction_by_hand() -> None:
+    energy = torch.tensor([[4.0, 1.0], [3.0, 2.0], [3.0, 1.0], [2.0, 1.0], [1.0, 3.0]])
+    # trial 0: -1, 0, -1, -1 -> 4/4; trial 1: +1, -1, 0, +2 -> 2/4
+    assert energy_nonincreasing_fraction(energy, tolerance=0.0).tolist() == pytest.approx([1.0, 0.5])
+
+
+def test_energy_nonincreasing_fraction_tolerance_and_nan() -> None:
+    energy = torch.tensor([[1.0], [1.0 + 1e-7]], dtype=torch.float64)
+    assert energy_nonincreasing_fraction(energy, tolerance=1e-6).item() == 1.0
+    assert energy_nonincreasing_fraction(energy, tolerance=0.0).item() == 0.0
+    broken = torch.tensor([[2.0], [float("nan")], [1.0]])
+    assert energy_nonincreasing_fraction(broken).item() == 0.0
+    with pytest.raises(ValueError, match="samples, trials"):
+        energy_nonincreasing_fraction(torch.ones(3))
+
+
+def test_policy_energy_and_matching_along_a_rollout() -> None:
+    import lemurs
+
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "time_varying_swapping", robots=4).eval()
+    state, goal = policy.task.sample_evaluation_initial(2, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        trajectory = policy.rollout(state, goal, 6)
+    energy = policy_energy(policy, trajectory, goal, max_states=8)  # several chunks
+    expected = torch.stack([policy.energy(trajectory[t], goal) for t in range(7)]).detach()
+    assert torch.allclose(energy, expected, rtol=1e-5)
+    index, matching = policy_matching_error(policy, trajectory, goal, stride=4)
+    assert index.tolist() == [0, 4, 6]  # every 4th sample and the last
+    with torch.no_grad():
+        direct = torch.stack([policy.matching_error(trajectory[t], goal) for t in (0, 4, 6)])
+    assert torch.allclose(matching, direct, rtol=1e-5, atol=1e-7)
+    broken = trajectory.clone()
+    broken[3, 1] = float("nan")
+    energy = policy_energy(policy, broken, goal)
+    assert math.isnan(energy[3, 1].item()) and math.isfinite(energy[3, 0].item())
+    with pytest.raises(ValueError, match="stride"):
+        policy_matching_error(policy, trajectory, goal, stride=0)
+
+
+def test_along_trajectory_chunks_the_samples() -> None:
+    trajectory = torch.randn(11, 3, 2, 4)
+    goal = torch.randn(3, 2, 4)
+    result = along_trajectory(lambda state, goals: (state - goals).sum(dim=(1, 2)), trajectory, goal, max_states=5)
+    assert torch.allclose(result, (trajectory - goal).sum(dim=(2, 3)), atol=1e-5)
+
+
+def test_summarise_over_finite_values() -> None:
+    summary = summarise([1.0, 2.0, 3.0, float("nan")])
+    assert summary == {"mean": 2.0, "std": 1.0, "min": 1.0, "max": 3.0, "count": 3, "total": 4}
+    assert summarise([5.0])["std"] == 0.0
+    assert summarise([float("inf")])["mean"] is None
