@@ -140,6 +140,13 @@ class Backbone(nn.Module):
                 f"Train one for {tokens.num_robots} robots, or use a backbone that works for any team size."
             )
 
+    @classmethod
+    def tie_roles(cls, r_encoder: "Backbone", j_encoder: "Backbone", h_encoder: "Backbone") -> None:
+        """Share weights between the R, J and H instances of one policy (default: none).
+
+        Called by the head once the three instances exist (GNNSA shares one attention layer).
+        """
+
     def reset_parameters(self) -> None:  # pragma: no cover - every subclass overrides
         raise NotImplementedError
 

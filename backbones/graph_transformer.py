@@ -31,10 +31,11 @@ def reset_output_layer(layer: nn.Linear, gain: float = OUTPUT_GAIN) -> None:
 
     **Decision**: the head squares and multiplies the encodings (``Z = B Bᵀ``, the quadratic
     ``H``), so the untrained flow grows fast with their scale. At the default scale the
-    untrained closed loop of these backbones has flows of 10²–10⁵ m/s² at the swapping starts
-    and Euler (T = 0.04 s) diverges within 3–20 steps; at a quarter of it the flows are of
-    the self-attention encoder's order (below a few m/s²) and untrained 250-step rollouts
-    stay finite for n = 4 and 16 on all three tasks.
+    untrained policies have flows of 2–1000 m/s² at the task starts (n = 4 and 16), and the
+    graph transformer's Euler rollouts (T = 0.04 s) of fixed swapping diverge within 20–105
+    steps; at a quarter of it the flows are of the self-attention encoder's order (below
+    5 m/s²) and every untrained 250-step rollout stays finite, for n = 4 and 16 on all
+    three tasks.
     """
     bound = gain / math.sqrt(layer.in_features)
     nn.init.uniform_(layer.weight, -bound, bound)
@@ -77,10 +78,11 @@ class GraphTransformer(Backbone):
     token features plus a self-token flag (:func:`token_nodes`). A final per-token linear
     map gives ``out_features`` (initialised small, :func:`reset_output_layer`).
     **Decision**: ``tanh`` between layers keeps the hidden features, and so the encodings,
-    bounded for any input scale (as the self-attention encoder's sigmoids do): the
-    untrained energy then grows at most quadratically with the state, also on large
-    teams whose goal offsets reach tens of metres. Softmax aggregation makes the encodings independent of the
-    order of the neighbours (permutation equivariance) and of the team size.
+    bounded for any input scale (as the self-attention encoder's sigmoids do): for any
+    weights the energy then grows at most quadratically with the state, also on large
+    teams whose goal offsets reach tens of metres. Softmax aggregation makes the encodings
+    independent of the order of the neighbours (permutation equivariance) and of the team
+    size. The defaults give 2106 parameters for a policy (gyrator J).
 
     Args:
         in_features: features per token (4 for R and J, 6 for H).

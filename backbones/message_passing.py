@@ -24,13 +24,15 @@ class MessagePassingEncoder(Backbone):
     .. math::
         x_k' = \tanh\Big(W_1 x_k + W_2 \frac{1}{|\mathcal N(k)|}\sum_{l \in \mathcal N(k)} x_l + b\Big)
 
-    On the star, the first layer gathers the neighbourhood into the self token and the
-    second carries it back to every neighbour token. Nodes start as the token features
-    plus a self-token flag (:func:`~lemurs.backbones.graph_transformer.token_nodes`); a
-    final per-token linear map gives ``out_features`` (initialised small,
-    :func:`~lemurs.backbones.graph_transformer.reset_output_layer`). **Decision**: mean rather than sum,
-    so the scale of the encodings does not grow with the neighbourhood size when a policy
-    trained on a small team runs on a large or dense one.
+    (``N(k)`` includes ``k``: the token graphs carry self loops). On the star, the first
+    layer gathers the neighbourhood into the self token and the second carries it back to
+    every neighbour token. Nodes start as the token features plus a self-token flag
+    (:func:`~lemurs.backbones.graph_transformer.token_nodes`); a final per-token linear map
+    gives ``out_features`` (initialised small,
+    :func:`~lemurs.backbones.graph_transformer.reset_output_layer`). **Decision**: mean
+    rather than sum, so the scale of the encodings does not grow with the neighbourhood
+    size when a policy trained on a small team runs on a large or dense one. The defaults
+    give 2890 parameters for a policy (gyrator J).
 
     Args:
         in_features: features per token (4 for R and J, 6 for H).

@@ -92,10 +92,10 @@ class MLP(Backbone):
 
     **Decision**: ``α = swish`` after the layer and weights drawn from ``N(0, 0.01²)``, both
     as in the authors' MLP and GNN. The layer is unbounded, so the untrained flow grows
-    like ``|Δx|⁵`` (``Z = B Bᵀ`` quadratic, ``∇H`` cubic in the encodings); with PyTorch's
-    default ``U(±1/sqrt(F n))`` the untrained closed loop has flows of 10³–10⁵ m/s² at the
-    swapping starts and Euler (T = 0.04 s) diverges within 3 steps, while at 0.01 the flows
-    are of the self-attention encoder's order.
+    like ``|Δx|⁵`` (``Z = B Bᵀ`` quadratic, ``∇H`` cubic in the encodings). With PyTorch's
+    default ``U(±1/sqrt(F n))`` the untrained closed loop of fixed swapping (n = 4) has
+    flows of 10³–10⁵ m/s² at the start and Euler (T = 0.04 s) diverges within 3 steps
+    (within 3–30 steps on the other two tasks); at 0.01 the flows start below 4 m/s².
     Slots are relative to the ego so that every robot applies the same weights to its own
     neighbourhood (the policy stays distributed); the weights are still sized by ``n``, so
     the backbone refuses other team sizes.

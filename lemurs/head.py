@@ -118,6 +118,7 @@ class PortHamiltonianPolicy(nn.Module):
         self.r_encoder: Backbone = create_backbone(self.backbone_name, in_features=STATE, out_features=R_WIDTH, role="R", **common)
         self.j_encoder: Backbone = create_backbone(self.backbone_name, in_features=STATE, out_features=j_width, role="J", **common)
         self.h_encoder: Backbone = create_backbone(self.backbone_name, in_features=H_TOKEN, out_features=H_WIDTH, role="H", **common)
+        cls.tie_roles(self.r_encoder, self.j_encoder, self.h_encoder)  # weights shared across roles, if any
         self._tasks: dict[int, Task] = {task.num_robots: task}
         self._neighbourhood_cache: dict[tuple, tuple[Tensor, Tensor, Tensor]] = {}
 

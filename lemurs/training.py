@@ -411,12 +411,12 @@ class RunRecorder(Callback):
         if self.last_checkpoint is None:
             return
         saved = [
-            callback._last_global_step_saved
+            getattr(callback, "_last_global_step_saved", None)
             for callback in trainer.checkpoint_callbacks
             if isinstance(callback, ModelCheckpoint) and callback.save_last
         ]
         if trainer.global_step not in saved:
-            trainer.save_checkpoint(self.last_checkpoint)
+            trainer.save_checkpoint(self.last_checkpoint, weights_only=False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -504,8 +504,13 @@ def _free_config_name(path: Path) -> str:
 
 
 def checkpoint_step(path: str | os.PathLike) -> int:
-    """The global step stored in a Lightning checkpoint."""
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    """The global step stored in a Lightning checkpoint (a clear error for an unreadable file)."""
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:
+        raise ConfigError(f"checkpoint {str(path)!r} could not be read ({type(error).__name__}: {error})") from None
+    if not isinstance(checkpoint, dict):
+        raise ConfigError(f"{str(path)!r} is not a Lightning checkpoint")
     return int(checkpoint.get("global_step", 0))
 
 
@@ -706,7 +711,8 @@ class LemursCLI(LightningCLI):
         try:
             stored = torch.load(checkpoint, map_location="cpu", weights_only=True)
         except Exception as error:
-            raise ConfigError(f"checkpoint {str(checkpoint)!r} could not be read ({type(error).__name__}: {error})") from None
+            problem = f"{type(error).__name__}: {error}"
+            raise ConfigError(f"checkpoint {str(checkpoint)!r} could not be read ({problem})") from None
         hparams = dict(stored.get("hyper_parameters") or {})
         self._checkpoint_metadata = dict(stored.get(CHECKPOINT_RUN_KEY) or {})
         if "policy_config" not in hparams:
@@ -856,7 +862,8 @@ class LemursCLI(LightningCLI):
             )
             self._checkpoint_callbacks = {"last": last, "best": best}
             callbacks += [last, best]
-        self.recorder = RunRecorder(metadata, str(checkpoint_dir / f"{LAST_CHECKPOINT}.ckpt") if subcommand == "fit" else None)
+        last_path = str(checkpoint_dir / f"{LAST_CHECKPOINT}.ckpt") if subcommand == "fit" else None
+        self.recorder = RunRecorder(metadata, last_path)
         callbacks.append(self.recorder)
 
         wandb_run = None
@@ -890,8 +897,9 @@ class LemursCLI(LightningCLI):
         user_loggers = trainer_config.get("logger")
         if isinstance(user_loggers, Logger):
             user_loggers = [user_loggers]
-        extra_loggers = [logger for logger in user_loggers or [] if isinstance(logger, Logger)] if isinstance(user_loggers, list) else []
-        trainer_config["logger"] = self.run_loggers + extra_loggers
+        if not isinstance(user_loggers, list):
+            user_loggers = []
+        trainer_config["logger"] = self.run_loggers + [logger for logger in user_loggers if isinstance(logger, Logger)]
         trainer_config["default_root_dir"] = str(run.path)
         user_callbacks = trainer_config.get("callbacks") or []
         if not isinstance(user_callbacks, list):
@@ -918,7 +926,10 @@ class LemursCLI(LightningCLI):
         results: Any = None
         try:
             if subcommand == "fit":
-                super()._run_subcommand(subcommand)
+                with warnings.catch_warnings():
+                    if self.run_directory is not None and self.run_directory.resumed:
+                        warnings.filterwarnings("ignore", message="Checkpoint directory .* exists and is not empty")
+                    super()._run_subcommand(subcommand)
             else:
                 method = getattr(self.trainer, subcommand)
                 results = method(**self._prepare_subcommand_kwargs(subcommand))

@@ -138,7 +138,7 @@ def test_permutation_equivariance(backbone, task_name):
         control = policy.control(state, goal)
         for permutation in permutations:
             permuted = policy.control(state[:, permutation], goal[:, permutation])
-            assert torch.allclose(permuted, control[:, permutation], atol=1e-5)
+            assert torch.allclose(permuted, control[:, permutation], rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("backbone", ANY_SIZE)

@@ -78,6 +78,15 @@ def steps_of(rows: list[dict[str, str]]) -> list[int]:
     return [int(row["step"]) for row in rows]
 
 
+def complete_steps(run_dir: Path) -> list[int]:
+    """Steps of the rows of a metrics file another process may be appending to (or was killed in)."""
+    steps = []
+    for row in read_metrics(run_dir):
+        if None not in row.values() and (row.get("step") or "").isdigit():
+            steps.append(int(row["step"]))
+    return steps
+
+
 def controls(policy: torch.nn.Module, seed: int = 3) -> torch.Tensor:
     task = lemurs.create_task("fixed_swapping", robots=4)
     state, goal = task.sample_initial(5, torch.Generator().manual_seed(seed))
@@ -186,6 +195,8 @@ def test_checkpoint_alone_rebuilds_the_trained_policy(trained) -> None:
     torch.testing.assert_close(controls(policy), controls(cli.model.policy.eval()), rtol=0, atol=0)
     best = load_policy(cli.run_directory.path / "checkpoints" / "best.ckpt")
     assert best.config == cli.model.policy.config
+    module = LemursModule.load_from_checkpoint(last)  # Lightning's own way works as well
+    torch.testing.assert_close(controls(module.policy.eval()), controls(policy), rtol=0, atol=0)
 
 
 def test_wandb_offline_run_records_group_name_and_full_config(trained) -> None:
@@ -263,7 +274,7 @@ def test_validate_and_test_reproduce_the_best_validation_loss(trained) -> None:
         assert (evaluation.run_directory.path / "metrics.csv").is_file()
 
 
-def test_same_seeds_give_the_same_loss_curve_and_seeds_are_separate(trained, tmp_path: Path) -> None:
+def test_same_seeds_give_the_same_loss_curve_and_seeds_are_separate(trained) -> None:
     cli, first_tmp = trained
     reference = column(read_metrics(cli.run_directory.path), "train_loss")
     again = fit(tiny(first_tmp, steps=7, name="again"))
@@ -326,9 +337,10 @@ def test_cli_reports_divergence_in_one_line(tmp_path: Path, monkeypatch, capsys)
     _nan_after(monkeypatch, 1)
     code = cli_main(["fit", *tiny(tmp_path, steps=4)])
     assert code == 1
-    message = capsys.readouterr().err.strip().splitlines()[-1]
+    error = capsys.readouterr().err
+    message = error.strip().splitlines()[-1]
     assert message.startswith("lemurs fit: training diverged at step 1: non-finite training loss")
-    assert "Traceback" not in capsys.readouterr().err
+    assert "kept in" in message and "Traceback" not in error
 
 
 @pytest.mark.parametrize(
@@ -400,6 +412,10 @@ def test_resolve_fit_run_rules(tmp_path: Path) -> None:
     assert resumed.resumed and resumed.resume_step == 42 and resumed.config_name == "config-resume-1.yaml"
     inside = resolve_fit_run(tmp_path, "run", str(tmp_path / "run" / "checkpoints" / "last.ckpt"))
     assert inside.path == tmp_path / "run" and inside.resumed
+    (tmp_path / "broken.ckpt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ConfigError, match="could not be read"):
+        resolve_fit_run(tmp_path, "other", str(tmp_path / "broken.ckpt"))
+    assert not (tmp_path / "other").exists()
 
 
 def test_step_row_writer_merges_steps_and_resumes_without_losing_rows(tmp_path: Path) -> None:
@@ -469,7 +485,7 @@ def test_sigkill_mid_training_then_resume_from_last_checkpoint(tmp_path: Path) -
         while time.monotonic() < deadline and process.poll() is None:
             if last.is_file() and (run_dir / "metrics.csv").is_file():
                 checkpointed = read_checkpoint(last)["global_step"]
-                if max(steps_of(read_metrics(run_dir)) or [0]) >= checkpointed + 3:
+                if max(complete_steps(run_dir) or [0]) >= checkpointed + 3:
                     break
             time.sleep(0.05)
         assert process.poll() is None, f"the run ended before it could be killed:\n{(tmp_path / 'first.log').read_text()}"
@@ -479,7 +495,7 @@ def test_sigkill_mid_training_then_resume_from_last_checkpoint(tmp_path: Path) -
         if process.poll() is None:
             process.kill()
         log.close()
-    killed_at = max(steps_of(read_metrics(run_dir)))
+    killed_at = max(complete_steps(run_dir))
     checkpointed = read_checkpoint(last)["global_step"]
     assert 0 < checkpointed < killed_at < steps - 1
     assert not (run_dir / "summary.json").exists()
@@ -532,7 +548,8 @@ def test_train_step_and_rollout_benchmarks_run(tmp_path: Path) -> None:
     from lemurs.bench import main as bench_main
 
     output = tmp_path / "train-step.json"
-    assert bench_main(["train-step", "--repeats", "1", "--batch", "4", "--lightning", "--in-process", "--json", str(output)]) == 0
+    arguments = ["train-step", "--repeats", "1", "--batch", "4", "--lightning", "--in-process", "--json", str(output)]
+    assert bench_main(arguments) == 0
     rows = json.loads(output.read_text())["rows"]
     assert [(row["mode"], row["batch"]) for row in rows] == [("eager", 4), ("lightning", 4)]
     assert all(row["ms"] > 0 and row["parameters"] == 2208 and row["window"] == 5 for row in rows)

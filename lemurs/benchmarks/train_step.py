@@ -58,7 +58,9 @@ def _module(backbone: str, task: str, robots: int, solver: str) -> Any:
     return LemursModule(backbone=backbone, task=task, robots=robots, solver=solver)
 
 
-def measure_eager(backbone: str, task: str, robots: int, batch: int, window: int, solver: str, threads: int, repeats: int) -> dict[str, Any]:
+def measure_eager(
+    backbone: str, task: str, robots: int, batch: int, window: int, solver: str, threads: int, repeats: int
+) -> dict[str, Any]:
     """Median time of ``compute_loss`` + ``backward`` + ``Adam.step`` in this process."""
     import torch
 
@@ -80,7 +82,9 @@ def measure_eager(backbone: str, task: str, robots: int, batch: int, window: int
     return _row("eager", backbone, task, robots, batch, window, solver, median, times, rss_before, peak_rss_mb(), module)
 
 
-def measure_lightning(backbone: str, task: str, robots: int, batch: int, window: int, solver: str, threads: int, repeats: int) -> dict[str, Any]:
+def measure_lightning(
+    backbone: str, task: str, robots: int, batch: int, window: int, solver: str, threads: int, repeats: int
+) -> dict[str, Any]:
     """Median per-step time inside ``Trainer.fit`` (hooks, logging and checks included)."""
     import lightning.pytorch as pl
     import torch
@@ -126,7 +130,8 @@ def measure_lightning(backbone: str, task: str, robots: int, batch: int, window:
         warnings.filterwarnings("ignore", message=".*no `val_dataloader`")  # training steps only
         trainer.fit(module, train_dataloaders=torch.utils.data.DataLoader(Repeat(), batch_size=None))
     times = timer.times[warmup:]
-    return _row("lightning", backbone, task, robots, batch, window, solver, statistics.median(times), times, rss_before, peak_rss_mb(), module)
+    median = statistics.median(times)
+    return _row("lightning", backbone, task, robots, batch, window, solver, median, times, rss_before, peak_rss_mb(), module)
 
 
 def _row(mode: str, backbone: str, task: str, robots: int, batch: int, window: int, solver: str, median: float,
