@@ -55,6 +55,34 @@ def current_rss_mb() -> float:
         return float("nan")
 
 
+def _case_child(queue: Any, function: Callable[..., dict], arguments: tuple[Any, ...]) -> None:
+    try:
+        queue.put(("ok", function(*arguments)))
+    except BaseException as error:  # report, do not hang the parent
+        queue.put(("error", f"{type(error).__name__}: {error}"))
+
+
+def run_case(function: Callable[..., dict], arguments: tuple[Any, ...], label: str, in_process: bool = False) -> dict:
+    """``function(*arguments)`` in a fresh spawned process, so each case's peak memory and
+    thread settings are its own (``in_process=True`` runs it here instead).
+
+    ``function`` must be importable at module level (it is pickled by reference).
+    """
+    if in_process:
+        return function(*arguments)
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    process = context.Process(target=_case_child, args=(queue, function, arguments))
+    process.start()
+    status, payload = queue.get()
+    process.join()
+    if status != "ok":
+        raise RuntimeError(f"benchmark case {label} failed: {payload}")
+    return payload
+
+
 def machine() -> dict[str, Any]:
     import torch
 

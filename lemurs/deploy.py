@@ -9,9 +9,11 @@ in three communication rounds (paper Sec. "Deploying LEMURS", spec §3).
 
 Each :class:`RobotController` sees only its own state and goal and what its neighbours
 send it; :class:`DistributedTeam` routes the messages along the task's graph and counts
-them. The result equals :meth:`PortHamiltonianPolicy.control` (tests check 1e-5). This
-module simulates a team robot by robot, so it loops over robots by design; it is not the
-training hot path. One-hop neighbourhoods only (k = 1): for k > 1 messages would have to be
+them. The result equals :meth:`PortHamiltonianPolicy.control` (tests check 1e-5). Backbones that encode an ego
+from its own tokens deploy this way (self_attention, mlp, the PyG encoders); ``gnn`` and
+``gnnsa`` shift tokens with the neighbours' adjacency rows, which these rounds do not carry,
+and refuse a one-robot token set with a clear error. This module simulates a team robot by
+robot, so it loops over robots by design; it is not the training hot path. One-hop neighbourhoods only (k = 1): for k > 1 messages would have to be
 relayed, which the paper's protocol does not describe.
 """
 

@@ -1044,6 +1044,8 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
             # validate/test restore the weights only; the training callbacks do not matter there
             warnings.filterwarnings("ignore", message="Be aware that when using `ckpt_path`, callbacks")
+            # a deprecation inside Lightning's own pytree helper, once per step otherwise
+            warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
             LemursCLI.__init__(cli, args=arguments, datamodule_class=datamodule_class)
     except ArgumentError as error:
         raise ConfigError(str(error)) from None

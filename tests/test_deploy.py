@@ -51,3 +51,25 @@ def test_deployment_refuses_two_hop_policies():
     state, goal = policy.task.sample_initial(1)
     with pytest.raises(ValueError, match="one-hop"):
         DistributedTeam(policy).control(state, goal)
+
+
+@pytest.mark.parametrize(
+    "backbone", [name for name in lemurs.list_backbones() if lemurs.backbones.backbone_class(name).any_team_size]
+)
+@pytest.mark.parametrize("task_name", ["fixed_swapping", "time_varying_swapping"])
+def test_every_any_size_backbone_deploys(backbone, task_name):
+    policy = randomise(lemurs.create_policy(backbone, task_name, robots=12), 0)
+    state, goal = policy.task.sample_initial(1, torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        centralised = policy.control(state, goal)
+    distributed = DistributedTeam(policy).control(state, goal)
+    scale = centralised.abs().max().clamp(min=1.0)
+    assert torch.allclose(distributed / scale, centralised / scale, atol=1e-5)
+
+
+def test_mlp_deploys_at_its_own_team_size():
+    policy = randomise(lemurs.create_policy("mlp", "fixed_swapping", robots=4), 1)
+    state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        centralised = policy.control(state, goal)
+    assert torch.allclose(DistributedTeam(policy).control(state, goal), centralised, atol=1e-5)

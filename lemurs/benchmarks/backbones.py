@@ -13,8 +13,9 @@ prints where the time of the steps goes (``torch.profiler``, operators by self C
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 from typing import Any
+
+from lemurs.bench import run_case
 
 #: The released code's step times in ms (batch 100, n = 4), low and high.
 REFERENCE_MS: dict[str, tuple[float, float]] = {"mlp": (64.0, 79.0), "gnn": (67.0, 75.0), "gnnsa": (86.0, 92.0)}
@@ -116,12 +117,6 @@ def measure_backbone(
     return row
 
 
-def _child(queue: Any, arguments: tuple[Any, ...]) -> None:
-    try:
-        queue.put(("ok", measure_backbone(*arguments)))
-    except BaseException as error:  # report, do not hang the parent
-        queue.put(("error", f"{type(error).__name__}: {error}"))
-
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.backbones import BACKBONES
@@ -139,20 +134,9 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         if value < least:
             raise SystemExit(f"lemurs bench backbones: {option} must be at least {least}, got {value}")
     rows = []
-    context = multiprocessing.get_context("spawn")
     for name in names:
         arguments = (name, task, args.robots, args.batch, args.window, args.threads, args.repeats, args.warmup, args.profile)
-        if args.in_process:
-            rows.append(measure_backbone(*arguments))
-            continue
-        queue = context.Queue()
-        process = context.Process(target=_child, args=(queue, arguments))
-        process.start()
-        status, payload = queue.get()
-        process.join()
-        if status != "ok":
-            raise RuntimeError(f"backbone {name!r} failed: {payload}")
-        rows.append(payload)
+        rows.append(run_case(measure_backbone, arguments, f"backbone {name!r}", args.in_process))
     for row in rows:
         profile = row.pop("profile", None)
         if profile:

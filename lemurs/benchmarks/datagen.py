@@ -8,8 +8,9 @@ figures do not mix. Targets (1 torch thread): < 1 s at n = 4, < 30 s at n = 64.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 from typing import Any
+
+from lemurs.bench import run_case
 
 #: (largest team size, seconds) pairs: the target for a case is the first with n <= size.
 TARGETS: tuple[tuple[int, float], ...] = ((4, 1.0), (64, 30.0))
@@ -68,31 +69,14 @@ def measure_case(task: str, robots: int, trajectories: int, samples: int, varian
     }
 
 
-def _child(queue: Any, arguments: tuple[Any, ...]) -> None:
-    try:
-        queue.put(("ok", measure_case(*arguments)))
-    except BaseException as error:  # report, do not hang the parent
-        queue.put(("error", f"{type(error).__name__}: {error}"))
-
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.tasks import TASKS, list_tasks
 
     tasks = [TASKS.resolve(name) for name in args.tasks] if args.tasks else list_tasks()
     rows = []
-    context = multiprocessing.get_context("spawn")
     for task in tasks:
         for robots in args.robots:
             arguments = (task, robots, args.trajectories, args.samples, args.variant, args.threads, args.repeats)
-            if args.in_process:
-                rows.append(measure_case(*arguments))
-                continue
-            queue = context.Queue()
-            process = context.Process(target=_child, args=(queue, arguments))
-            process.start()
-            status, payload = queue.get()
-            process.join()
-            if status != "ok":
-                raise RuntimeError(f"datagen case {task} n={robots} failed: {payload}")
-            rows.append(payload)
+            rows.append(run_case(measure_case, arguments, f"datagen {task} n={robots}", args.in_process))
     return rows

@@ -14,8 +14,9 @@ untrained flocking policy keeps the flock packed for the whole rollout.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 from typing import Any
+
+from lemurs.bench import run_case
 
 TARGET_SECONDS = 10.0
 REFERENCE = "86 s and 16.5 GB per 64-robot trial (released code)"
@@ -86,12 +87,6 @@ def measure_case(task: str, robots: int, trials: int, steps: int, backbone: str,
     }
 
 
-def _child(queue: Any, arguments: tuple[Any, ...]) -> None:
-    try:
-        queue.put(("ok", measure_case(*arguments)))
-    except BaseException as error:  # report, do not hang the parent
-        queue.put(("error", f"{type(error).__name__}: {error}"))
-
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.checkpoints import load_policy
@@ -105,20 +100,9 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         if value < 1:
             raise SystemExit(f"lemurs bench evaluate: {name} must be at least 1, got {value}")
     rows = []
-    context = multiprocessing.get_context("spawn")
     for task in tasks:
         for robots in args.robots:
             arguments = (task, robots, args.trials, args.steps, args.backbone, args.checkpoint, args.threads, args.repeats)
-            if args.in_process:
-                rows.append(measure_case(*arguments))
-                continue
-            queue = context.Queue()
-            process = context.Process(target=_child, args=(queue, arguments))
-            process.start()
-            status, payload = queue.get()
-            process.join()
-            if status != "ok":
-                raise RuntimeError(f"evaluate case {task} n={robots} failed: {payload}")
-            rows.append(payload)
+            rows.append(run_case(measure_case, arguments, f"evaluate {task} n={robots}", args.in_process))
     print(f"reference: {REFERENCE}; target: {TARGET_SECONDS:g} s for every trial together")
     return rows

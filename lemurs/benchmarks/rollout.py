@@ -12,8 +12,9 @@ trained policy differs only through the time-varying graphs it produces.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 from typing import Any
+
+from lemurs.bench import run_case
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -79,12 +80,6 @@ def measure_case(
     }
 
 
-def _child(queue: Any, arguments: tuple[Any, ...]) -> None:
-    try:
-        queue.put(("ok", measure_case(*arguments)))
-    except BaseException as error:  # report, do not hang the parent
-        queue.put(("error", f"{type(error).__name__}: {error}"))
-
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.backbones import BACKBONES
@@ -92,19 +87,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
 
     backbone = BACKBONES.resolve(args.backbone)
     rows = []
-    context = multiprocessing.get_context("spawn")
     for task in [TASKS.resolve(name) for name in args.tasks]:
         for robots in args.robots:
             arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats)
-            if args.in_process:
-                rows.append(measure_case(*arguments))
-                continue
-            queue = context.Queue()
-            process = context.Process(target=_child, args=(queue, arguments))
-            process.start()
-            status, payload = queue.get()
-            process.join()
-            if status != "ok":
-                raise RuntimeError(f"rollout case {task} n={robots} failed: {payload}")
-            rows.append(payload)
+            rows.append(run_case(measure_case, arguments, f"rollout {task} n={robots}", args.in_process))
     return rows

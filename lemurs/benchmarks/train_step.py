@@ -11,11 +11,12 @@ released code takes about 64–92 ms per step at batch 100 for the baselines.
 from __future__ import annotations
 
 import argparse
-import multiprocessing
 import statistics
 import time
 import warnings
 from typing import Any
+
+from lemurs.bench import run_case
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -159,12 +160,6 @@ def _row(mode: str, backbone: str, task: str, robots: int, batch: int, window: i
 MEASURES = {"eager": measure_eager, "lightning": measure_lightning}
 
 
-def _child(queue: Any, mode: str, arguments: tuple[Any, ...]) -> None:
-    try:
-        queue.put(("ok", MEASURES[mode](*arguments)))
-    except BaseException as error:  # report, do not hang the parent
-        queue.put(("error", f"{type(error).__name__}: {error}"))
-
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.backbones import BACKBONES
@@ -172,21 +167,11 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
 
     task = TASKS.resolve(args.task)
     modes = ["eager", "lightning"] if args.lightning else ["eager"]
-    context = multiprocessing.get_context("spawn")
     rows = []
     for backbone in [BACKBONES.resolve(name) for name in args.backbones]:
         for batch in args.batch:
             for mode in modes:
                 arguments = (backbone, task, args.robots, batch, args.window, args.solver, args.threads, args.repeats)
-                if args.in_process:
-                    rows.append(MEASURES[mode](*arguments))
-                    continue
-                queue = context.Queue()
-                process = context.Process(target=_child, args=(queue, mode, arguments))
-                process.start()
-                status, payload = queue.get()
-                process.join()
-                if status != "ok":
-                    raise RuntimeError(f"train-step case {backbone} batch={batch} ({mode}) failed: {payload}")
-                rows.append(payload)
+                label = f"train-step {backbone} batch={batch} ({mode})"
+                rows.append(run_case(MEASURES[mode], arguments, label, args.in_process))
     return rows

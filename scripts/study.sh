@@ -1,0 +1,13 @@
+#!/usr/bin/env bash
+# The paper study on one 2-core CPU (docs/results.md): the comparison of the four paper
+# backbones on the three tasks (3 seeds) and the scalability study (self-attention trained with
+# n = 4, 8, 16, 5 seeds; tested on n = 4 ... 64). Both sweeps resume where they stopped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+scripts/setup.sh
+export WANDB_MODE="${WANDB_MODE:-offline}"
+lemurs=.venv/bin/lemurs
+$lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
+$lemurs compare sweeps/results_comparison --out docs/results/comparison
+$lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
+$lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability
