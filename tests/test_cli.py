@@ -29,9 +29,11 @@ def test_list_prints_tasks_and_backbones(capsys):
 
 @pytest.mark.parametrize("verb", ["generate", "evaluate", "sweep", "compare"])
 def test_every_verb_has_help(verb, capsys):
-    with pytest.raises(SystemExit) as exit_:
-        cli.main([verb, "--help"])
-    assert exit_.value.code == 0
+    try:
+        code = cli.main([verb, "--help"])
+    except SystemExit as exit_:  # argparse's own --help
+        code = exit_.code
+    assert code == 0
     assert "usage" in capsys.readouterr().out.lower()
 
 
