@@ -7,6 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 export WANDB_MODE="${WANDB_MODE:-offline}"
+# one thread: the hot path is many tiny operations, which a second thread only slows down
+export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 run_root=runs
 run_name=quickstart
 if [ -d "$run_root/$run_name" ]; then

@@ -1,5 +1,5 @@
 # The scalability study behind docs/results.md: self-attention trained with n = 4, 8, 16
-# robots (3 tasks x 3 team sizes x 5 seeds = 45 runs) on the budget of one 2-core CPU: 600
+# robots (3 tasks x 3 team sizes x 5 seeds = 45 runs) on the budget of one 2-core CPU: 300
 # steps per run (the paper: 10 000), lr 1e-2, batches of 50 windows redrawn every step, 100
 # training trajectories per team size, two runs at a time with one thread each. Then every run
 # is tested on n = 4 ... 64:
@@ -16,7 +16,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
-  trainer.max_steps: 600
+  trainer.max_steps: 300
   trainer.val_check_interval: 100
   trainer.enable_progress_bar: false
   model.lr: 0.01
