@@ -1,0 +1,75 @@
+# lightning.pytorch==2.6.6
+seed_everything: 2
+trainer:
+  accelerator: auto
+  strategy: auto
+  devices: 1
+  num_nodes: 1
+  precision: null
+  logger: null
+  callbacks: null
+  fast_dev_run: false
+  max_epochs: -1
+  min_epochs: null
+  max_steps: 1000
+  min_steps: null
+  max_time: null
+  limit_train_batches: null
+  limit_val_batches: null
+  limit_test_batches: null
+  limit_predict_batches: null
+  overfit_batches: 0.0
+  val_check_interval: 100
+  check_val_every_n_epoch: null
+  num_sanity_val_steps: 0
+  log_every_n_steps: 1
+  enable_checkpointing: null
+  enable_progress_bar: false
+  enable_model_summary: null
+  accumulate_grad_batches: 1
+  gradient_clip_val: null
+  gradient_clip_algorithm: null
+  deterministic: null
+  benchmark: null
+  inference_mode: false
+  use_distributed_sampler: true
+  profiler: null
+  detect_anomaly: false
+  barebones: false
+  plugins: null
+  sync_batchnorm: false
+  reload_dataloaders_every_n_epochs: 0
+  default_root_dir: null
+  enable_autolog_hparams: true
+  model_registry: null
+model:
+  backbone: self_attention
+  backbone_options: null
+  j_form: null
+  hops: 1
+  dynamics: robots
+  solver: euler
+  adjoint: false
+  lr: 0.01
+data:
+  task: flocking
+  robots: 4
+  variant: release
+  trajectories: 400
+  samples: 250
+  step: 0.04
+  data_seed: 0
+  window: 5
+  window_stride: null
+  batch_size: 50
+  resample_every: 1
+  eval_windows: 100
+  eval_seed: 1234
+  cache_dir: null
+run_root: /work/main/sweeps/results_comparison/runs
+run_name: flocking-self_attention-s2
+wandb_mode: null
+wandb_project: lemurs
+checkpoint_every: 100
+ckpt_path: null
+weights_only: null
