@@ -38,7 +38,7 @@ from torch import Tensor
 
 from lemurs.registry import UnknownNameError
 from lemurs.tasks import TASKS, Task, create_task
-from lemurs.tasks.common import demonstration_metrics
+from lemurs.tasks.common import check_positive_int, demonstration_metrics
 
 #: Bumped whenever the stored tensors or their meaning change (part of the cache key).
 FORMAT_VERSION = 1
@@ -103,11 +103,6 @@ def default_cache_dir() -> Path:
     return Path(configured).expanduser() if configured else Path.home() / ".cache" / "lemurs" / "datasets"
 
 
-def _positive_int(value: Any, what: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-        raise ValueError(f"{what} must be a positive integer, got {value!r}")
-    return value
-
 
 def dataset_config(
     task: str,
@@ -124,7 +119,7 @@ def dataset_config(
     :class:`~lemurs.registry.UnknownNameError` (unknown task) with the valid choices.
     """
     built = create_task(task, robots=robots, variant=variant, step=step, samples=samples)
-    _positive_int(trajectories, "trajectories")
+    check_positive_int(trajectories, "trajectories")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
     return {
@@ -617,10 +612,10 @@ def _build_datamodule_class() -> type:
             if window > samples:
                 raise ValueError(f"window ({window}) is longer than the trajectories ({samples} samples)")
             stride = window if window_stride is None else window_stride
-            _positive_int(stride, "window_stride")
-            _positive_int(batch_size, "batch_size")
-            _positive_int(resample_every, "resample_every")
-            _positive_int(eval_windows, "eval_windows")
+            check_positive_int(stride, "window_stride")
+            check_positive_int(batch_size, "batch_size")
+            check_positive_int(resample_every, "resample_every")
+            check_positive_int(eval_windows, "eval_windows")
             self.save_hyperparameters()
             self.task_name = self._config["task"]
             self.window = window

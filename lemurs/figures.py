@@ -71,6 +71,15 @@ def _finish_team_axes(ax: Any, trajectory: np.ndarray, limits: tuple[tuple[float
     ax.set_ylim(limits[1])
 
 
+
+def _save(figure: Any, path: PathLike, title: str | None, dpi: int) -> Path:
+    """Title (if any) and write ``figure`` to ``path``; the caller closes it."""
+    if title:
+        figure.suptitle(title, fontsize=12)
+    path = Path(path)
+    figure.savefig(path, dpi=dpi)
+    return path
+
 def plot_expert_and_learned(
     expert: Tensor | np.ndarray,
     learned: Tensor | np.ndarray,
@@ -98,13 +107,9 @@ def plot_expert_and_learned(
         for ax, trajectory, label in ((axes[0], expert, expert_label), (axes[1], learned, learned_label)):
             plot_trajectories(torch.from_numpy(trajectory), torch.from_numpy(goal), title=label, ax=ax)
             _finish_team_axes(ax, trajectory, limits)
-        if title:
-            figure.suptitle(title, fontsize=12)
-        path = Path(path)
-        figure.savefig(path, dpi=dpi)
+        return _save(figure, path, title, dpi)
     finally:
         plt.close(figure)
-    return path
 
 
 def plot_energy(
@@ -159,13 +164,9 @@ def plot_energy(
             axes[1].set_title("matching-condition residual (mean)")
             axes[1].grid(True, alpha=0.3)
             axes[1].legend(fontsize=8)
-        if title:
-            figure.suptitle(title, fontsize=12)
-        path = Path(path)
-        figure.savefig(path, dpi=dpi)
+        return _save(figure, path, title, dpi)
     finally:
         plt.close(figure)
-    return path
 
 
 def plot_attention(
@@ -390,13 +391,9 @@ def plot_scalability(
             ax.set_title(task)
             ax.grid(True, which="both", alpha=0.3)
             ax.legend(fontsize=8)
-        if title:
-            figure.suptitle(title, fontsize=12)
-        path = Path(path)
-        figure.savefig(path, dpi=dpi)
+        return _save(figure, path, title, dpi)
     finally:
         plt.close(figure)
-    return path
 
 
 def attention_snapshot(policy: Any, trajectory: Tensor, goal: Tensor, ego: int | None = None) -> dict[str, Any] | None:

@@ -391,7 +391,8 @@ def swapping_layout(robots: int) -> tuple[Tensor, Tensor]:
 # ---------------------------------------------------------------------------------------
 
 
-def _check_positive_int(value: Any, what: str) -> int:
+def check_positive_int(value: Any, what: str) -> int:
+    """``value`` if it is a positive integer (not a bool), else a ValueError naming ``what``."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ValueError(f"{what} must be a positive integer, got {value!r}")
     if value <= 0:
@@ -434,7 +435,7 @@ class Task:
             raise ValueError(f"{self.name}: robots must be at least 2 (a team), got {robots}")
         if isinstance(step, bool) or not isinstance(step, (int, float)) or not math.isfinite(step) or step <= 0:
             raise ValueError(f"{self.name}: step must be a positive number of seconds, got {step!r}")
-        _check_positive_int(samples, f"{self.name}: samples")
+        check_positive_int(samples, f"{self.name}: samples")
         if not isinstance(variant, str) or variant.strip().lower() not in self.variants:
             raise ValueError(
                 f"{self.name}: unknown variant {variant!r}; valid variants: {', '.join(self.variants)}"
@@ -602,7 +603,7 @@ class SwappingTask(Task):
         Shapes:
             returns ``(state, goal)``, each ``[batch, robots, 4]``; velocities 0
         """
-        _check_positive_int(batch, f"{self.name}: batch")
+        check_positive_int(batch, f"{self.name}: batch")
         n = self.num_robots
         start_noise = torch.rand(batch, n, 2, generator=generator)
         goal_noise = torch.rand(batch, n, 2, generator=generator)

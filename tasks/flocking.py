@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from . import register_task
-from .common import Graph, Task, _check_positive_int, disk_graph, disk_pairs, sigma_norm_of_distance
+from .common import Graph, Task, check_positive_int, disk_graph, disk_pairs, sigma_norm_of_distance
 
 
 @register_task("flocking")
@@ -83,7 +83,7 @@ class FlockingTask(Task):
     # -- the Task interface ----------------------------------------------------------
     def sample_initial(self, batch: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
         """Positions U[0, 4)² per robot, velocities 0; goal the origin (``[batch, n, 4]`` each)."""
-        _check_positive_int(batch, f"{self.name}: batch")
+        check_positive_int(batch, f"{self.name}: batch")
         state = torch.zeros(batch, self.num_robots, 4)
         state[..., :2] = self.start_side * torch.rand(batch, self.num_robots, 2, generator=generator)
         return state, torch.zeros(batch, self.num_robots, 4)
@@ -92,7 +92,7 @@ class FlockingTask(Task):
         self, batch: int, generator: torch.Generator | None = None
     ) -> tuple[Tensor, Tensor]:
         """Positions N(0, 0.5²) per coordinate (the release's evaluation starts), velocities 0."""
-        _check_positive_int(batch, f"{self.name}: batch")
+        check_positive_int(batch, f"{self.name}: batch")
         state = torch.zeros(batch, self.num_robots, 4)
         state[..., :2] = self.evaluation_std * torch.randn(batch, self.num_robots, 2, generator=generator)
         return state, torch.zeros(batch, self.num_robots, 4)
