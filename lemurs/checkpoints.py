@@ -45,6 +45,8 @@ def load_policy(path: str | os.PathLike) -> PortHamiltonianPolicy:
     """The policy stored in ``path``, in eval mode, on the CPU."""
     checkpoint = read_checkpoint(path)
     config = dict(checkpoint["hyper_parameters"]["policy_config"])
+    # checkpoints written before the matched structure existed hold the paper's head
+    config.setdefault("structure", "paper")
     policy = create_policy(**config)
     weights = {k[len(PREFIX) :]: v for k, v in checkpoint["state_dict"].items() if k.startswith(PREFIX)}
     missing, unexpected = policy.load_state_dict(weights, strict=False)

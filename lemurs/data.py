@@ -542,6 +542,27 @@ class ResampledWindows(torch.utils.data.IterableDataset):
                 yield batch
 
 
+class MixedWindows(torch.utils.data.IterableDataset):
+    """Batches of the training team size with batches of other team sizes mixed in.
+
+    Yields ``{"trajectory", "goal", "extra": [batch of size n_1, batch of size n_2, …]}``:
+    the main stream's batch plus one batch of every other stream, each drawn as
+    :class:`ResampledWindows` does with its own seed (the loss weighs them per robot,
+    :meth:`lemurs.training.LemursModule.compute_loss`).
+    """
+
+    def __init__(self, main: ResampledWindows, others: Sequence[ResampledWindows]) -> None:
+        super().__init__()
+        self.main = main
+        self.others = list(others)
+
+    def __iter__(self) -> Iterator[dict[str, Tensor]]:
+        streams = [iter(self.main), *(iter(other) for other in self.others)]
+        while True:
+            batch, *extra = (next(stream) for stream in streams)
+            yield {**batch, "extra": extra}
+
+
 class _Batches(torch.utils.data.Dataset):
     def __init__(self, batches: list[dict[str, Tensor]]) -> None:
         self.batches = batches
@@ -575,6 +596,10 @@ def _build_datamodule_class() -> type:
             resample_every: optimizer steps between two new training batches (the paper: 100).
             eval_windows: size of the fixed validation / test subset of evaluation windows.
             eval_seed: seed of that subset (independent of the training seed).
+            mixed_robots: other team sizes whose demonstrations (same task, options and
+                seed) are mixed into every training batch, ``batch_size · robots / n`` windows
+                each (so every size brings as many robot-windows); validation stays at ``robots``.
+                Only for backbones that work at any team size.
             cache_dir: dataset cache root (default ``$LEMURS_DATA_DIR`` or ``~/.cache/lemurs/datasets``).
 
         The train loader is endless (an ``IterableDataset`` with ``batch_size=None``): bound
@@ -603,10 +628,14 @@ def _build_datamodule_class() -> type:
             resample_every: int = 100,
             eval_windows: int = 200,
             eval_seed: int = 1234,
+            mixed_robots: list[int] | None = None,
             cache_dir: str | None = None,
         ) -> None:
             super().__init__()
             self._config = dataset_config(task, robots, trajectories, samples, data_seed, variant, step)
+            self.mixed_robots = sorted({check_positive_int(n, "mixed_robots") for n in (mixed_robots or [])} - {robots})
+            for size in self.mixed_robots:
+                dataset_config(task, size, trajectories, samples, data_seed, variant, step)  # the task accepts it
             if isinstance(window, bool) or not isinstance(window, int) or window < 2:
                 raise ValueError(f"window must be an integer ≥ 2 (samples per training window), got {window!r}")
             if window > samples:
@@ -626,6 +655,7 @@ def _build_datamodule_class() -> type:
             self.eval_seed = eval_seed
             self.cache_dir = cache_dir
             self.dataset: DemonstrationDataset | None = None
+            self.mixed_datasets: dict[int, DemonstrationDataset] = {}
             self._task: Task | None = None
             self._evaluation_batches: list[dict[str, Tensor]] | None = None
 
@@ -641,11 +671,11 @@ def _build_datamodule_class() -> type:
                 )
             return self._task
 
-        def _generate(self, progress: bool) -> DemonstrationDataset:
+        def _generate(self, progress: bool, robots: int | None = None) -> DemonstrationDataset:
             config = self._config
             return generate_dataset(
                 config["task"],
-                robots=config["robots"],
+                robots=config["robots"] if robots is None else robots,
                 trajectories=config["trajectories"],
                 samples=config["samples"],
                 seed=config["seed"],
@@ -658,11 +688,16 @@ def _build_datamodule_class() -> type:
         def prepare_data(self) -> None:
             """Generate the dataset into the cache if it is not there (rank 0 only)."""
             self._generate(progress=True)
+            for size in self.mixed_robots:
+                self._generate(progress=True, robots=size)
 
         def setup(self, stage: str | None = None) -> None:
             """Load the (cached) dataset and fix the evaluation windows."""
             if self.dataset is None:
                 self.dataset = self._generate(progress=False)
+            for size in self.mixed_robots:
+                if size not in self.mixed_datasets:
+                    self.mixed_datasets[size] = self._generate(progress=False, robots=size)
             if self._evaluation_batches is None:
                 self._evaluation_batches = self._fixed_evaluation_batches()
 
@@ -684,18 +719,29 @@ def _build_datamodule_class() -> type:
                 base = int(torch.randint(0, 2**62, (1,)).item())
             return split_seed(base, f"train-windows-{rank}")
 
-        def train_windows(self, seed: int | None = None) -> ResampledWindows:
+        def train_windows(self, seed: int | None = None) -> ResampledWindows | MixedWindows:
             """The endless training stream (see the class docstring for the seed)."""
             dataset = self._require_setup()
-            return ResampledWindows(
-                dataset.train,
-                dataset.train_goal,
-                self.window,
-                self.window_stride,
-                self.batch_size,
-                self.resample_every,
-                self._training_seed() if seed is None else seed,
+            seed = self._training_seed() if seed is None else seed
+            main = ResampledWindows(
+                dataset.train, dataset.train_goal, self.window, self.window_stride, self.batch_size, self.resample_every, seed
             )
+            if not self.mixed_robots:
+                return main
+            robots = self._config["robots"]
+            others = [
+                ResampledWindows(
+                    self.mixed_datasets[size].train,
+                    self.mixed_datasets[size].train_goal,
+                    self.window,
+                    self.window_stride,
+                    max(1, self.batch_size * robots // size),
+                    self.resample_every,
+                    split_seed(seed, f"mixed-{size}"),
+                )
+                for size in self.mixed_robots
+            ]
+            return MixedWindows(main, others)
 
         def train_dataloader(self) -> torch.utils.data.DataLoader:
             return torch.utils.data.DataLoader(self.train_windows(), batch_size=None)
@@ -753,6 +799,7 @@ __all__ = [
     "DatasetCacheError",
     "DemonstrationDataModule",
     "DemonstrationDataset",
+    "MixedWindows",
     "ResampledWindows",
     "dataset_config",
     "default_cache_dir",

@@ -1,7 +1,8 @@
 """Distributed deployment: each robot computes its own control from neighbours' messages
 in three communication rounds (paper Sec. "Deploying LEMURS", spec §3).
 
-1. robot i receives ``x_j`` from every neighbour and computes ``Z^J_ij``, ``Z^R_ij``,
+1. robot i receives ``x_j`` (and, for the matched head's anchor, the goal ``x̄_j``) from
+   every neighbour and computes ``Z^J_ij``, ``Z^R_ij``,
    ``H^(i)`` and ``∂H^(i)/∂x_j`` for ``j ∈ S_i``;
 2. it receives ``∂H^(j)/∂x_i``, ``Z^J_ji``, ``Z^R_ji`` and computes ``∂H/∂x_i``,
    ``[J]_ij`` and ``[R]_ij``;
@@ -25,10 +26,23 @@ import torch
 from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
-from lemurs.head import STATE, PortHamiltonianPolicy
-from lemurs.neighbourhood import energy_tokens, padded_neighbourhoods
+from lemurs.head import STATE, VELOCITY, PortHamiltonianPolicy
+from lemurs.neighbourhood import padded_neighbourhoods
 
 _GYRATOR = torch.tensor([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]])
+#: ``[[0, 1], [−1, 0]]`` on the velocity block, the matched head's gyrator ``J_vv``.
+_VELOCITY_GYRATOR = torch.zeros(STATE, STATE)
+_VELOCITY_GYRATOR[2, 3], _VELOCITY_GYRATOR[3, 2] = 1.0, -1.0
+
+
+def _embed(policy: PortHamiltonianPolicy, blocks: Tensor) -> Tensor:
+    """Per-slot blocks as 4×4 state blocks: the matched head's 2×2 velocity blocks go to the
+    velocity rows and columns (zeros elsewhere); the paper's 4×4 blocks stay as they are."""
+    if not policy.matched:
+        return blocks
+    full = blocks.new_zeros(*blocks.shape[:-2], STATE, STATE)
+    full[..., VELOCITY:, VELOCITY:] = blocks
+    return full
 
 
 @dataclass
@@ -59,30 +73,39 @@ class RobotController:
         self.index = index
         self.team_size = team_size
 
-    def round_one(self, state: Tensor, goal: Tensor, neighbours: dict[int, Tensor], weights: dict[int, float]) -> dict[int, tuple[Tensor, ...]]:
-        """From ``x_j`` of the neighbours: this robot's encodings, ``H^(i)`` and ``∂H^(i)/∂x_j``.
+    def round_one(
+        self,
+        state: Tensor,
+        goal: Tensor,
+        neighbours: dict[int, Tensor],
+        weights: dict[int, float],
+        neighbour_goals: dict[int, Tensor] | None = None,
+    ) -> dict[int, tuple[Tensor, ...]]:
+        """From ``x_j`` (and ``x̄_j``) of the neighbours: this robot's encodings, ``H^(i)`` and
+        ``∂H^(i)/∂x_j``.
 
         Returns the round-two message for every neighbour ``j``:
         ``(∂H^(i)/∂x_j, Z^J_ij, Z^R_ij)`` (``Z^J`` empty for the gyrator J).
         """
         policy = self.policy
         order = [self.index, *sorted(neighbours)]
+        goals = neighbour_goals or {}
+        member_goal = torch.stack([goal, *(goals.get(j, torch.zeros_like(goal)) for j in order[1:])]).unsqueeze(0)
+        mask = torch.ones(1, len(order), dtype=torch.bool)
+        member = torch.tensor([order])
+        weight = torch.tensor([[weights[j] for j in order]], dtype=state.dtype)
         with torch.enable_grad():
             states = torch.stack([state, *(neighbours[j] for j in order[1:])]).detach().requires_grad_(True)
-            relative = torch.cat([(states[0] - goal).unsqueeze(0), states[0].unsqueeze(0) - states[1:]]).unsqueeze(0)
-            mask = torch.ones(1, len(order), dtype=torch.bool)
-            member = torch.tensor([order])
-            weight = torch.tensor([[weights[j] for j in order]], dtype=state.dtype)
-            rj = TokenSet(relative, mask, member, weight, 1, self.team_size)
-            h = rj.with_features(energy_tokens(relative, mask, policy.norm_offset))
-            energy = policy.hamiltonian(h).sum()
+            rj, energy_terms = policy.tokens_of_members(states.unsqueeze(0), member_goal, mask, member, weight, 1, self.team_size)
+            energy = policy.hamiltonian(energy_terms).sum()
             (energy_gradient,) = torch.autograd.grad(energy, states)
         with torch.no_grad():
-            rj = rj.with_features(relative.detach())
-            factor = policy.r_encoder(rj)[0].unflatten(-1, (STATE, STATE))
-            self.z_r = factor @ factor.transpose(-1, -2)  # [S, 4, 4], Z^R_ij = B Bᵀ
-            j_encoding = policy.j_encoder(rj)[0]
-            self.z_j = j_encoding.unflatten(-1, (STATE, STATE)) if policy.j_form == "general" else j_encoding
+            rj = rj.with_features(rj.features.detach())
+            factor = policy.dissipation_factor(policy.r_encoder(rj))[0]
+            self.z_r = _embed(policy, factor @ factor.transpose(-1, -2))  # [S, 4, 4], Z^R_ij = B Bᵀ
+            j_encoding = policy.j_encoder(rj)
+            general = policy.j_form == "general"
+            self.z_j = _embed(policy, policy.interconnection_block(j_encoding)[0]) if general else j_encoding[0]
         self.order = order
         self.own_energy_gradient = energy_gradient[0]
         outgoing = {}
@@ -107,7 +130,11 @@ class RobotController:
             if self.policy.j_form == "general":
                 self.j_blocks[j] = self.z_j[slot] - received[j][1].T
         self.r_blocks[self.index] = own_r
-        if self.policy.j_form == "general":
+        if self.policy.matched:
+            # [J]_ii = [[0, I], [−I, J_vv,ii]]: the canonical block plus the velocity coupling
+            coupling = self.z_j[0] - self.z_j[0].T if self.policy.j_form == "general" else self.z_j[0, 0] * _VELOCITY_GYRATOR.to(own_r)
+            self.j_blocks[self.index] = _GYRATOR.to(own_r) + coupling
+        elif self.policy.j_form == "general":
             self.j_blocks[self.index] = self.z_j[0] - self.z_j[0].T
         else:
             self.j_blocks[self.index] = self.z_j[0, 0] * _GYRATOR.to(own_r)
@@ -151,12 +178,18 @@ class DistributedTeam:
         traffic = [Traffic() for _ in range(robots)]
         x, g = state[0], goal[0]
         # round 1: every robot broadcasts its state to its neighbours
+        share_goals = self.policy.matched and self.policy.anchor != "none"  # the anchor reads x̄_j
         inbox_one = {i: {} for i in range(robots)}
+        goals_one = {i: {} for i in range(robots)}
         for i in range(robots):
             for j in neighbours[i]:
                 inbox_one[j][i] = x[i]
-                traffic[i].send(0, [x[i]])
-        outbox_two = {i: robots_[i].round_one(x[i], g[i], inbox_one[i], weights[i]) for i in range(robots)}
+                if share_goals:
+                    goals_one[j][i] = g[i]
+                traffic[i].send(0, [x[i], g[i]] if share_goals else [x[i]])
+        outbox_two = {
+            i: robots_[i].round_one(x[i], g[i], inbox_one[i], weights[i], goals_one[i]) for i in range(robots)
+        }
         # round 2: ∂H^(i)/∂x_j, Z^J_ij, Z^R_ij to each neighbour j
         inbox_two = {i: {} for i in range(robots)}
         for i in range(robots):

@@ -4,8 +4,11 @@ For every team size ``n`` the learned policy and the task's expert are rolled ou
 same evaluation starts (``task.with_robots(n).sample_evaluation_initial(trials, generator)``)
 over the horizon ``K·T`` (10 s by default): the expert by Euler integration of its closed
 loop (``task.simulate_expert``), the policy with the robots' true dynamics ``ṗ = v, v̇ = u``
-(``policy.rollout``, the task's step, the communication graph recomputed by the head at
-every step). Both are batched over the trials and run under ``torch.no_grad``.
+(``policy.rollout(..., dynamics="robots")``, the task's step, the communication graph
+recomputed by the head at every step) whatever the policy was trained with: what is
+reported is what the robots execute. A paper-structure policy trained on the desired flow
+(``dynamics: desired``) also gets that flow's final distance as an extra, labelled result
+(``desired_flow``). Both are batched over the trials and run under ``torch.no_grad``.
 
 Metrics per team size, mean ± std over the trials (see :mod:`lemurs.metrics` and
 :data:`METRICS`): test loss normalised by n, final distance to the goal (learned and
@@ -250,7 +253,10 @@ def evaluate_team_size(
     was_training = policy.training
     policy.eval()
     with torch.no_grad():
-        learned = policy.rollout(state, goal, steps)
+        learned = policy.rollout(state, goal, steps, dynamics="robots")
+        desired = None
+        if policy.dynamics == "desired" and not policy.matched:  # extra: the flow it was trained on
+            desired = policy.rollout(state, goal, steps, dynamics="desired")
     policy.train(was_training)
     timing["learned"] = time.perf_counter() - start
 
@@ -300,6 +306,13 @@ def evaluate_team_size(
         "trials": {name: [finite_or_none(v) for v in values.tolist()] for name, values in per_trial.items()},
         "timing_s": {name: round(value, 4) for name, value in timing.items()},
     }
+    if desired is not None:
+        desired_diverged = ~torch.isfinite(desired).all(dim=(0, 2, 3))
+        desired_final = torch.where(desired_diverged, nan, final_goal_distance(desired, goal)[0].to(nan.dtype))
+        record["desired_flow"] = {
+            "what": "the desired flow ẋ = (J − R)∇H the policy was trained on, not what the robots execute",
+            "final_distance": summarise(desired_final),
+        }
     return TeamSizeEvaluation(robots, record, state, goal, expert, learned, energy, matching, matching_index, timing)
 
 
@@ -492,7 +505,9 @@ def evaluate(
             "goal_tolerance_m": float(goal_tolerance),
             "goal_reference": goal_reference,
             "energy_tolerance": energy_tolerance,
-            "dynamics": policy.dynamics,
+            "dynamics": "robots",
+            "trained_dynamics": policy.dynamics,
+            "structure": policy.structure,
             "solver": policy.solver,
         },
         "definitions": dict(METRICS),
@@ -659,7 +674,8 @@ def format_markdown(report: dict[str, Any]) -> str:
         f"- parameters: {report['parameters']}; works for any team size: {'yes' if report['any_team_size'] else 'no'}",
         f"- {settings['trials']} trials per team size from seeded evaluation starts (seed {settings['seed']}); "
         f"horizon {settings['horizon_s']:g} s = {settings['steps']} steps of {settings['step_s']:g} s; "
-        f"learned rollouts: {settings['dynamics']} dynamics, {settings['solver']} solver",
+        f"learned rollouts: what the robots execute (ṗ = v, v̇ = u), {settings['solver']} solver; "
+        f"head structure {settings.get('structure', 'paper')}, trained on the {settings.get('trained_dynamics', 'robots')} dynamics",
         f"- close pairs: closer than {settings['collision_distance_m']:g} m; goal reached: within "
         f"{settings['goal_tolerance_m']:g} m (goal reference: {settings['goal_reference']})",
         "- cells: mean ± std over trials; (k/N) when only k of N trials are finite",
@@ -667,6 +683,15 @@ def format_markdown(report: dict[str, Any]) -> str:
         format_table(evaluation_rows(report)),
         "",
     ]
+    desired = [r for r in report["team_sizes"] if r.get("desired_flow")]
+    if desired:
+        lines += ["## Desired flow (extra: not what the robots execute)", ""]
+        lines += [
+            f"- n = {r['robots']}: final distance {format_cell(r['desired_flow']['final_distance'], 'float')} m "
+            "under ẋ = (J − R)∇H, the flow this policy was trained on"
+            for r in desired
+        ]
+        lines.append("")
     if report["missing"]:
         lines += ["## Missing team sizes", ""]
         lines += [f"- n = {n}: {reason}" for n, reason in report["missing"].items()]

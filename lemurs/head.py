@@ -1,18 +1,24 @@
 """The port-Hamiltonian neural-ODE head shared by every backbone (paper Sec. LEMURS, spec §3).
 
 A backbone encodes each ego's neighbourhood tokens three times — for R, J and H — and this
-head turns the encodings into
+head turns the encodings into ``J`` (skew), ``R`` (PSD) and ``H ≥ 0``, computes ``∇H`` by
+autograd of ``Σ_i H^(i)`` (which sums the neighbour terms ``∂H^(j)/∂x_i`` exactly), the
+policy ``u`` and rolls out the closed loop with torchdiffeq. Two structures:
 
-* ``R`` positive semidefinite, ``[R]_ij = −(Z_ij + Z_ji)``, ``[R]_ii = Z_ii + Σ_j (Z_ij + Z_ji)``
-  with ``Z_ij = B_ij B_ijᵀ`` (**Decision**: ``B Bᵀ`` instead of the paper's plain reshape);
-* ``J`` skew-symmetric, the per-robot gyrator ``[J]_ii = z_i [[0, I], [−I, 0]]`` (paper
-  appendix) or the general block form ``[J]_ij = Z_ij − Z_jiᵀ``;
-* ``H = Σ_i H^(i) ≥ 0``, ``H^(i) = vec(X_i)ᵀ M_i vec(X_i) + U_i`` (paper Eq. (Hestimate));
-
-computes ``∇H`` by autograd of ``Σ_i H^(i)`` (which sums the neighbour terms
-``∂H^(j)/∂x_i`` exactly), the policy ``u`` = velocity rows of ``(J − R)∇H`` (paper Eq.
-(open_loop_intro_controller_ind_distributed) for the double integrator), and rolls out the
-closed loop with torchdiffeq.
+* ``"matched"`` (default, spec §3.1): ``H = Σ_i ½‖v_i‖² + U(p)`` with ``U ≥ 0`` from the H
+  backbone on position-only tokens, ``J = [[0, I], [−I, J_vv]]``, ``R = [[0, 0], [0, R_vv]]``.
+  Then ``ṗ = ∂H/∂v = v`` exactly, so the desired flow *is* what the robots execute,
+  ``u = −∇_p U + (J_vv − R_vv) v`` and along the executed closed loop
+  ``dH/dt = −vᵀ R_vv v ≤ 0`` for any weights. ``U`` is anchored at the task's goal layout
+  (``U = 0``, ``∇U = 0`` with every robot on its goal).
+* ``"paper"`` (the paper's head as printed): ``R`` with 4×4 blocks
+  ``[R]_ij = −(Z_ij + Z_ji)``, ``[R]_ii = Z_ii + Σ_j (Z_ij + Z_ji)``, ``Z_ij = B_ij B_ijᵀ``
+  (**Decision**: ``B Bᵀ`` instead of the paper's plain reshape); ``J`` the per-robot gyrator
+  ``[J]_ii = z_i [[0, I], [−I, 0]]`` (paper appendix) or ``[J]_ij = Z_ij − Z_jiᵀ``;
+  ``H^(i) = vec(X_i)ᵀ M_i vec(X_i) + U_i`` on the printed tokens; ``u`` the velocity rows of
+  ``(J − R)∇H``. Its passivity covers the desired flow only: the position rows of
+  ``(J − R)∇H`` need not equal ``v`` (the matching residual), and what the robots execute,
+  ``ṗ = v, v̇ = u``, carries no guarantee.
 
 R and J are never formed as matrices in the hot path: ``R∇H`` and ``J∇H`` are computed per
 (ego, member) pair and scattered, so the cost is O(edges). :meth:`dense_operators` builds
@@ -29,18 +35,53 @@ from torch import Tensor, nn
 from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
-from lemurs.neighbourhood import energy_tokens, expand_hops, padded_neighbourhoods, relative_states
+from lemurs.neighbourhood import (
+    energy_tokens,
+    expand_hops,
+    padded_neighbourhoods,
+    positions_only,
+    relative_from_members,
+)
 from lemurs.tasks import Task, create_task
 
 J_FORMS = ("gyrator", "general")
 DYNAMICS = ("robots", "desired")
 SOLVERS = ("euler", "midpoint", "rk4", "dopri5")
+STRUCTURES = ("matched", "paper")
+#: How the matched head anchors its potential at the goal layout (spec §3.1).
+ANCHORS = ("deviation", "goal_offset", "none")
 
 STATE = 4  # n_x: position (2) and velocity (2)
 R_WIDTH = STATE * STATE  # B_ij, a 4×4 matrix per token
 H_TOKEN = 6  # H token features
 H_WIDTH = 25  # H encodings per token: 6 quadratic weights + 19 potential terms
 H_QUADRATIC = H_TOKEN
+VELOCITY = 2  # the velocity block of the matched structure
+#: The matched R encodes a 2×8 factor B_ij per token, Z_ij = B_ij B_ijᵀ (2×2), so R keeps the
+#: paper's 16 encodings per token (and every backbone its parameter count).
+MATCHED_R_FACTOR = (VELOCITY, R_WIDTH // VELOCITY)
+
+
+@dataclass
+class EnergyTokens:
+    """What ``H = Σ_e H^(e)`` is computed from, per ego.
+
+    ``H^(e) = Σ_s mask_s Σ_f M_{e,s,f} q_{s,f}² + Σ_s potential_s Σ_k P_{e,s,k} + kinetic_e``
+    with ``M = h_1..6²``, ``P = h_7..25²`` the squared encodings of the H backbone run on
+    ``tokens``.
+
+    Shapes:
+        tokens: the H backbone's input, features ``[N, S, 6]``
+        quadratic: ``[N, S, 6]`` the features ``q`` of the quadratic form (the tokens
+            themselves, or their deviation from the goal layout when anchored)
+        potential: ``[N, S]`` bool, slots whose 19 potential encodings count
+        kinetic: ``[N]``, ``½‖v_e‖²`` (matched) or zero (paper)
+    """
+
+    tokens: TokenSet
+    quadratic: Tensor
+    potential: Tensor
+    kinetic: Tensor
 
 
 @dataclass
@@ -74,11 +115,22 @@ class PortHamiltonianPolicy(nn.Module):
         task: the demonstration task (graph, step, dynamics) the policy is trained on.
         backbone: registered backbone name (``lemurs.backbones.list_backbones()``).
         backbone_options: extra keyword arguments for the three backbone instances.
+        structure: ``"matched"`` (default; the executed closed loop is port-Hamiltonian,
+            spec §3.1) or ``"paper"`` (the paper's head, spec §3); see the module docstring.
+        anchor: matched only, how ``U`` is anchored at the goal layout (spec §3.1):
+            ``"deviation"`` (default) each quadratic term uses its token's deviation from its
+            value with every robot on its goal (same members); ``"goal_offset"`` the tokens
+            carry each member's own goal offset ``p_m − p̄_m`` (as the authors' release does);
+            ``"none"`` the printed tokens, unanchored. Tasks without a goal layout
+            (flocking) anchor the self (goal-offset) token only; their pair terms use the
+            printed tokens and the potential encodings.
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods ``N_i^k`` (1 or 2 …).
-        dynamics: what the rollout integrates: ``"robots"`` (default) the robots' known
-            dynamics driven by the policy, ``ṗ = v, v̇ = u``; ``"desired"`` the desired flow
-            ``ẋ = (J − R)∇H`` on all coordinates (spec §3 **Decision**, as the release does).
+        dynamics: what a training rollout integrates: ``"robots"`` (default) the robots'
+            known dynamics driven by the policy, ``ṗ = v, v̇ = u``; ``"desired"`` the desired
+            flow ``ẋ = (J − R)∇H`` on all coordinates (spec §3 **Decision**, as the release
+            does). Identical under the matched structure. Evaluation always integrates what
+            the robots execute (``rollout(..., dynamics="robots")``).
         solver: torchdiffeq method, ``euler`` (default), ``midpoint``, ``rk4``, ``dopri5``.
         adjoint: integrate gradients with ``odeint_adjoint`` instead of backpropagating
             through the solver (note: with Euler this is not the discrete gradient).
@@ -98,6 +150,8 @@ class PortHamiltonianPolicy(nn.Module):
         norm_offset: float = 1e-3,
         rtol: float = 1e-6,
         atol: float = 1e-7,
+        structure: str = "matched",
+        anchor: str | None = None,
     ) -> None:
         super().__init__()
         self.task = task
@@ -108,6 +162,13 @@ class PortHamiltonianPolicy(nn.Module):
         if hops < 1:
             raise ValueError(f"hops must be a positive integer, got {hops}")
         self.hops = hops
+        self.structure = _check_choice("head structure", structure, STRUCTURES)
+        if self.structure == "paper":
+            if anchor not in (None, "none"):
+                raise ValueError(f"anchor {anchor!r} needs structure 'matched'; the paper's head is unanchored")
+            self.anchor = "none"
+        else:
+            self.anchor = _check_choice("anchor", anchor or "deviation", ANCHORS)
         self.dynamics = _check_choice("dynamics", dynamics, DYNAMICS)
         self.solver = _check_choice("solver", solver, SOLVERS)
         self.adjoint = adjoint
@@ -128,12 +189,18 @@ class PortHamiltonianPolicy(nn.Module):
         return self.r_encoder.any_team_size
 
     @property
+    def matched(self) -> bool:
+        return self.structure == "matched"
+
+    @property
     def config(self) -> dict[str, Any]:
         """Keyword arguments of :func:`create_policy` that rebuild this policy."""
         return {
             "backbone": self.backbone_name,
             "task": dict(self.task.config),
             "backbone_options": dict(self.backbone_options),
+            "structure": self.structure,
+            "anchor": self.anchor,
             "j_form": self.j_form,
             "hops": self.hops,
             "dynamics": self.dynamics,
@@ -173,12 +240,55 @@ class PortHamiltonianPolicy(nn.Module):
         return member, mask, weight
 
     def tokens(self, state: Tensor, goal: Tensor) -> tuple[TokenSet, TokenSet]:
-        """R/J tokens (4 features) and H tokens (6 features) of every ego (spec §3)."""
+        """R/J tokens (4 features) and the H backbone's tokens (6 features) of every ego."""
+        rj_tokens, energy = self.token_sets(state, goal)
+        return rj_tokens, energy.tokens
+
+    def token_sets(self, state: Tensor, goal: Tensor) -> tuple[TokenSet, EnergyTokens]:
+        """R/J tokens and everything ``H`` is computed from (spec §3, §3.1)."""
         self._check_state(state, goal)
         member, mask, weight = self.neighbourhoods(state)
-        relative = relative_states(state, goal, member, mask)
-        rj = TokenSet(relative, mask, member, weight, state.shape[0], state.shape[1])
-        return rj, rj.with_features(energy_tokens(relative, mask, self.norm_offset))
+        flat_state, flat_goal = state.reshape(-1, STATE), goal.reshape(-1, STATE)
+        return self.tokens_of_members(
+            flat_state[member], flat_goal[member], mask, member, weight, state.shape[0], state.shape[1]
+        )
+
+    def tokens_of_members(
+        self, member_state: Tensor, member_goal: Tensor, mask: Tensor, member: Tensor, weight: Tensor, batch: int, robots: int
+    ) -> tuple[TokenSet, EnergyTokens]:
+        """Tokens from the states and goals of each ego's members (slot 0: the ego).
+
+        The centralised head and one robot of the three-round protocol (``lemurs.deploy``)
+        both build their tokens here.
+
+        Shapes:
+            member_state, member_goal: ``[N, S, 4]``; mask, member, weight: ``[N, S]``
+        """
+        relative = relative_from_members(member_state, member_goal, mask)
+        rj = TokenSet(relative, mask, member, weight, batch, robots)
+        if not self.matched:
+            features = energy_tokens(relative, mask, self.norm_offset)
+            zero = features.new_zeros(features.shape[0])
+            return rj, EnergyTokens(rj.with_features(features), features, mask, zero)
+        is_self = torch.zeros_like(mask)
+        is_self[:, 0] = True
+        anchored = mask if self.task.goal_layout else is_self
+        if self.anchor == "none":
+            anchored = torch.zeros_like(mask)
+        if self.anchor == "goal_offset":
+            offset = positions_only(member_state - member_goal) * mask.unsqueeze(-1).to(relative.dtype)
+            pair = energy_tokens(positions_only(relative), mask, self.norm_offset)
+            features = torch.where(anchored[..., None], torch.cat([offset, pair[..., STATE:]], dim=-1), pair)
+            quadratic = torch.where(anchored[..., None], torch.cat([offset, torch.zeros_like(pair[..., STATE:])], -1), pair)
+        else:
+            features = energy_tokens(positions_only(relative), mask, self.norm_offset)
+            quadratic = features
+            if self.anchor == "deviation":
+                at_goal = relative_from_members(member_goal, member_goal, mask)
+                goal_features = energy_tokens(positions_only(at_goal), mask, self.norm_offset)
+                quadratic = torch.where(anchored[..., None], features - goal_features, features)
+        kinetic = 0.5 * member_state[:, 0, VELOCITY:].pow(2).sum(-1)
+        return rj, EnergyTokens(rj.with_features(features), quadratic, mask & ~anchored, kinetic)
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:
         if state.dim() != 3 or state.shape[-1] != STATE:
@@ -187,51 +297,66 @@ class PortHamiltonianPolicy(nn.Module):
             raise ValueError(f"goal must have the state's shape {list(state.shape)}, got {list(goal.shape)}")
 
     # -- the three terms -------------------------------------------------------------
-    def hamiltonian(self, h_tokens: TokenSet) -> Tensor:
-        """``H^(i)`` of every ego, ``[N]``.
+    def hamiltonian(self, energy: EnergyTokens) -> Tensor:
+        """``H^(i)`` of every ego, ``[N]`` (see :class:`EnergyTokens`).
 
         **Decision** (the split of the 25 encodings): per token, the first 6 encodings
-        squared are the diagonal of ``M_i`` for that token's 6 features, and the other 19
-        squared and summed are its share of the potential ``U_i``. Both are ≥ 0 for any
-        weights, so ``H ≥ 0``.
+        squared are the diagonal of ``M_i`` for that token's 6 quadratic features, and the
+        other 19 squared and summed are its share of the potential ``U_i``. Both are ≥ 0 for
+        any weights, so ``H ≥ 0``. Anchored slots (matched structure) keep only the quadratic
+        term of their deviation from the goal layout, so ``U = 0`` and ``∇U = 0`` there.
         """
-        encoding = self.h_encoder(h_tokens)
-        mask = h_tokens.mask.unsqueeze(-1).to(encoding.dtype)
-        quadratic = (encoding[..., :H_QUADRATIC].pow(2) * h_tokens.features.pow(2) * mask).sum((1, 2))
-        potential = (encoding[..., H_QUADRATIC:].pow(2) * mask).sum((1, 2))
-        return quadratic + potential
+        encoding = self.h_encoder(energy.tokens)
+        mask = energy.tokens.mask.unsqueeze(-1).to(encoding.dtype)
+        quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * mask).sum((1, 2))
+        potential_mask = energy.potential.unsqueeze(-1).to(encoding.dtype)
+        potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_mask).sum((1, 2))
+        return quadratic + potential + energy.kinetic
 
-    @staticmethod
-    def apply_dissipation(encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:
+    def dissipation_factor(self, encoding: Tensor) -> Tensor:
+        """``B_ij`` per token: ``[N, S, 4, 4]`` (paper) or ``[N, S, 2, 8]`` (matched, velocity block)."""
+        return encoding.unflatten(-1, MATCHED_R_FACTOR if self.matched else (STATE, STATE))
+
+    def interconnection_block(self, encoding: Tensor) -> Tensor:
+        """General-form ``Z^J_ij`` per token: ``[N, S, 4, 4]`` (paper) or ``[N, S, 2, 2]``
+        (matched: ``B_a B_bᵀ`` of two 2×4 factors, the velocity block)."""
+        if not self.matched:
+            return encoding.unflatten(-1, (STATE, STATE))
+        first, second = encoding[..., : R_WIDTH // 2], encoding[..., R_WIDTH // 2 :]
+        first, second = first.unflatten(-1, (VELOCITY, 4)), second.unflatten(-1, (VELOCITY, 4))
+        return (first.unsqueeze(-2) * second.unsqueeze(-3)).sum(-1)
+
+    def apply_dissipation(self, encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:
         """``R g`` for ``g = ∇H`` (flat ``[N, 4]``), without forming R.
 
-        ``R g|_i = Z_ii g_i + Σ_{j ∈ S_i∖i} Z_ij (g_i − g_j) + Σ_{j: i ∈ S_j} Z_ji (g_i − g_j)``:
-        each (ego e, member m) pair adds ``d = Z_em (g_e − g_m)`` to row e and ``−d`` to row m.
+        ``R g|_i = Z_ii g_i + Σ_{j ∈ S_i∖i} Z_ij (g_i − g_j) + Σ_{j: i ∈ S_j} Z_ji (g_i − g_j)``
+        on all four coordinates (paper) or on the velocity block only (matched: ``[0, R_vv g_v]``).
         """
-        factor = encoding.unflatten(-1, (STATE, STATE)) * tokens.mask[..., None, None].to(encoding.dtype)
-        difference = gradient.unsqueeze(1) - gradient[tokens.member]
-        is_self = torch.arange(tokens.num_slots, device=gradient.device) == 0
-        vector = torch.where(is_self[None, :, None], gradient.unsqueeze(1), difference)
-        # Z v = B (Bᵀ v), per token, as broadcast products (tiny matrices: faster than bmm)
-        projected = (factor * vector.unsqueeze(-1)).sum(-2)  # Bᵀ v
-        z_times = (factor * projected.unsqueeze(-2)).sum(-1)
-        result = z_times.sum(1)
-        return result.index_add(0, tokens.member[:, 1:].reshape(-1), -z_times[:, 1:].reshape(-1, STATE))
+        factor = self.dissipation_factor(encoding)
+        if not self.matched:
+            return _laplacian_apply(factor, tokens, gradient)
+        velocity = _laplacian_apply(factor, tokens, gradient[:, VELOCITY:])
+        return torch.cat([torch.zeros_like(velocity), velocity], dim=-1)
 
     def apply_interconnection(self, encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:
         """``J g`` for ``g = ∇H`` (flat ``[N, 4]``), without forming J.
 
-        Gyrator: ``J g|_i = z_i [g_v, −g_p]``. General: ``J g|_i = Σ_{j∈S_i} Z_ij g_j −
-        Σ_{j: i∈S_j} Z_jiᵀ g_j``, each (ego e, member m) pair adding ``Z_em g_m`` to row e
-        and ``−Z_emᵀ g_e`` to row m.
+        Paper, gyrator: ``J g|_i = z_i [g_v, −g_p]``; general: ``J g|_i = Σ_{j∈S_i} Z_ij g_j −
+        Σ_{j: i∈S_j} Z_jiᵀ g_j``. Matched: ``J g = [g_v, −g_p + J_vv g_v]`` with ``J_vv`` the
+        per-robot gyrator ``z_i [[0, 1], [−1, 0]]`` or the general form on the velocity block.
         """
+        if not self.matched:
+            if self.j_form == "gyrator":
+                z = encoding[:, 0, :1]
+                return z * torch.cat([gradient[:, 2:], -gradient[:, :2]], dim=-1)
+            return _skew_apply(self.interconnection_block(encoding), tokens, gradient)
+        position, velocity = gradient[:, :VELOCITY], gradient[:, VELOCITY:]
         if self.j_form == "gyrator":
             z = encoding[:, 0, :1]
-            return z * torch.cat([gradient[:, 2:], -gradient[:, :2]], dim=-1)
-        block = encoding.unflatten(-1, (STATE, STATE)) * tokens.mask[..., None, None].to(encoding.dtype)
-        forward = (block * gradient[tokens.member].unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
-        backward = (block * gradient[:, None, :, None]).sum(-2)  # Z_esᵀ g_e
-        return forward.index_add(0, tokens.member.reshape(-1), -backward.reshape(-1, STATE))
+            coupled = z * torch.stack([velocity[:, 1], -velocity[:, 0]], dim=-1)
+        else:
+            coupled = _skew_apply(self.interconnection_block(encoding), tokens, velocity)
+        return torch.cat([velocity, coupled - position], dim=-1)
 
     # -- evaluation --------------------------------------------------------------------
     def evaluate(self, state: Tensor, goal: Tensor) -> Evaluation:
@@ -254,8 +379,8 @@ class PortHamiltonianPolicy(nn.Module):
         batch, robots = state.shape[0], state.shape[1]
         with torch.enable_grad():
             leaf = state if state.requires_grad else state.detach().requires_grad_(True)
-            rj_tokens, h_tokens = self.tokens(leaf, goal)
-            energy = self.hamiltonian(h_tokens).view(batch, robots).sum(1)
+            rj_tokens, energy_tokens_ = self.token_sets(leaf, goal)
+            energy = self.hamiltonian(energy_tokens_).view(batch, robots).sum(1)
             (gradient,) = torch.autograd.grad(energy.sum(), leaf, create_graph=create_graph)
         if not create_graph:
             energy, gradient = energy.detach(), gradient.detach()
@@ -269,7 +394,8 @@ class PortHamiltonianPolicy(nn.Module):
         return Evaluation(flow.view_as(state), gradient, energy, rj_tokens, r_encoding, j_encoding)
 
     def control(self, state: Tensor, goal: Tensor) -> Tensor:
-        """The policy ``u = F_s† [(J − R)∇H − (J_s − R_s)∇H_s]``: velocity rows of ``(J − R)∇H``.
+        """The policy ``u = F_s† [(J − R)∇H − (J_s − R_s)∇H_s]``: velocity rows of ``(J − R)∇H``
+        (matched: ``u = −∇_p U + (J_vv − R_vv) v``).
 
         Shapes:
             state, goal: ``[B, n, 4]``; output: ``[B, n, 2]``
@@ -278,30 +404,40 @@ class PortHamiltonianPolicy(nn.Module):
 
     def energy(self, state: Tensor, goal: Tensor) -> Tensor:
         """``H_θ(x) = Σ_i H^(i)``, ``[B]``."""
-        self._check_state(state, goal)
-        rj_tokens, h_tokens = self.tokens(state, goal)
-        return self.hamiltonian(h_tokens).view(state.shape[0], state.shape[1]).sum(1)
+        _, energy_tokens_ = self.token_sets(state, goal)
+        return self.hamiltonian(energy_tokens_).view(state.shape[0], state.shape[1]).sum(1)
 
-    def vector_field(self, state: Tensor, goal: Tensor) -> Tensor:
-        """``dx/dt`` of the rollout: ``[v, u]`` (robots) or ``(J − R)∇H`` (desired)."""
+    def vector_field(self, state: Tensor, goal: Tensor, dynamics: str | None = None) -> Tensor:
+        """``dx/dt`` of a rollout: ``[v, u]`` (``"robots"``) or ``(J − R)∇H`` (``"desired"``);
+        ``dynamics`` defaults to the policy's training mode."""
         flow = self.evaluate(state, goal).flow
-        if self.dynamics == "desired":
+        if (dynamics or self.dynamics) == "desired":
             return flow
         return torch.cat([state[..., 2:], flow[..., 2:]], dim=-1)
 
     def matching_error(self, state: Tensor, goal: Tensor) -> Tensor:
         """The matching condition's residual per robot, ``‖[(J − R)∇H]_p − v‖``, ``[B, n]``.
 
-        Zero where the executed dynamics (``ṗ = v, v̇ = u``) equal the desired flow; the
-        passivity guarantee covers the desired flow only (spec §3).
+        Zero where the executed dynamics (``ṗ = v, v̇ = u``) equal the desired flow: by
+        construction under the matched structure; the paper's passivity guarantee covers
+        the desired flow only (spec §3).
         """
         flow = self.evaluate(state, goal).flow
         return (flow[..., :2] - state[..., 2:]).norm(dim=-1)
 
     def rollout(
-        self, state: Tensor, goal: Tensor, steps: int, step: float | None = None, solver: str | None = None
+        self,
+        state: Tensor,
+        goal: Tensor,
+        steps: int,
+        step: float | None = None,
+        solver: str | None = None,
+        dynamics: str | None = None,
     ) -> Tensor:
         """Integrate the closed loop from ``state`` for ``steps`` samples of ``step`` seconds.
+
+        ``dynamics``: ``"robots"`` (what the robots execute, ``ṗ = v, v̇ = u``) or
+        ``"desired"``; default the policy's training mode.
 
         Shapes:
             state, goal: ``[B, n, 4]``; output: ``[steps + 1, B, n, 4]`` (``output[0] = state``)
@@ -311,7 +447,7 @@ class PortHamiltonianPolicy(nn.Module):
         times = torch.arange(steps + 1, dtype=state.dtype, device=state.device) * dt
         method = _check_choice("solver", solver or self.solver, SOLVERS)
         options = {"rtol": self.rtol, "atol": self.atol} if method == "dopri5" else {}
-        field = ClosedLoop(self, goal)
+        field = ClosedLoop(self, goal, _check_choice("dynamics", dynamics or self.dynamics, DYNAMICS))
         if self.adjoint and torch.is_grad_enabled():
             return odeint_adjoint(field, state, times, method=method, adjoint_params=tuple(self.parameters()), **options)
         return odeint(field, state, times, method=method, **options)
@@ -341,16 +477,52 @@ class PortHamiltonianPolicy(nn.Module):
         return self.control(state, goal)
 
 
+def _laplacian_apply(factor: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
+    """``L g`` for the block graph-Laplacian with edge weights ``Z = B Bᵀ`` (PSD).
+
+    Each (ego e, member m) pair adds ``d = Z_em (g_e − g_m)`` to row e and ``−d`` to row m;
+    the self slot adds ``Z_ee g_e``.
+
+    Shapes:
+        factor: ``[N, S, D, W]`` (``B`` per token); vector: ``[N, D]``; output ``[N, D]``
+    """
+    dim = vector.shape[-1]
+    factor = factor * tokens.mask[..., None, None].to(factor.dtype)
+    difference = vector.unsqueeze(1) - vector[tokens.member]
+    is_self = torch.arange(tokens.num_slots, device=vector.device) == 0
+    direction = torch.where(is_self[None, :, None], vector.unsqueeze(1), difference)
+    # Z v = B (Bᵀ v), per token, as broadcast products (tiny matrices: faster than bmm)
+    projected = (factor * direction.unsqueeze(-1)).sum(-2)  # Bᵀ v
+    z_times = (factor * projected.unsqueeze(-2)).sum(-1)
+    result = z_times.sum(1)
+    return result.index_add(0, tokens.member[:, 1:].reshape(-1), -z_times[:, 1:].reshape(-1, dim))
+
+
+def _skew_apply(block: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
+    """``J g`` for ``[J]_ij = Z_ij − Z_jiᵀ`` (skew): each (ego e, member m) pair adds
+    ``Z_em g_m`` to row e and ``−Z_emᵀ g_e`` to row m.
+
+    Shapes:
+        block: ``[N, S, D, D]``; vector: ``[N, D]``; output ``[N, D]``
+    """
+    dim = vector.shape[-1]
+    block = block * tokens.mask[..., None, None].to(block.dtype)
+    forward = (block * vector[tokens.member].unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
+    backward = (block * vector[:, None, :, None]).sum(-2)  # Z_esᵀ g_e
+    return forward.index_add(0, tokens.member.reshape(-1), -backward.reshape(-1, dim))
+
+
 class ClosedLoop(nn.Module):
     """The right-hand side ``f(t, x)`` handed to torchdiffeq (a module, for the adjoint)."""
 
-    def __init__(self, policy: PortHamiltonianPolicy, goal: Tensor) -> None:
+    def __init__(self, policy: PortHamiltonianPolicy, goal: Tensor, dynamics: str | None = None) -> None:
         super().__init__()
         self.policy = policy
         self.goal = goal
+        self.dynamics = dynamics
 
     def forward(self, time: Tensor, state: Tensor) -> Tensor:
-        return self.policy.vector_field(state, self.goal)
+        return self.policy.vector_field(state, self.goal, self.dynamics)
 
 
 def create_policy(
@@ -366,8 +538,8 @@ def create_policy(
 
     ``task`` is a registered task name (built with ``robots``, ``variant`` and
     ``task_options``) or a :class:`~lemurs.tasks.Task`; other keyword arguments go to
-    :class:`PortHamiltonianPolicy` (``backbone_options``, ``j_form``, ``hops``, ``dynamics``,
-    ``solver``, ``adjoint``, ``norm_offset``).
+    :class:`PortHamiltonianPolicy` (``backbone_options``, ``structure``, ``anchor``,
+    ``j_form``, ``hops``, ``dynamics``, ``solver``, ``adjoint``, ``norm_offset``).
     """
     if isinstance(task, dict):
         task_options = {**task, **(task_options or {})}

@@ -84,11 +84,30 @@ def relative_states(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor) -
         output: ``[N, S, 4]`` (padding zero)
     """
     flat = state.reshape(-1, state.shape[-1])
-    offset = flat.unsqueeze(1) - flat[member]
-    to_goal = (flat - goal.reshape(-1, goal.shape[-1])).unsqueeze(1)
-    is_self = torch.arange(member.shape[1], device=member.device) == 0
-    tokens = torch.where(is_self[None, :, None], to_goal, offset)
+    return relative_from_members(flat[member], goal.reshape(-1, goal.shape[-1])[:, None], mask)
+
+
+def relative_from_members(member_state: Tensor, member_goal: Tensor, mask: Tensor) -> Tensor:
+    """:func:`relative_states` from the members' own states: ``x_e − x̄_e`` in slot 0 and
+    ``x_e − x_m`` in slot ``m`` (slot 0 of ``member_state`` is the ego).
+
+    This is what one robot computes from its neighbours' messages (``lemurs.deploy``).
+
+    Shapes:
+        member_state: ``[N, S, 4]``; member_goal: ``[N, S, 4]`` or ``[N, 1, 4]`` (only slot 0
+        is read); mask: ``[N, S]``; output: ``[N, S, 4]`` (padding zero)
+    """
+    ego = member_state[:, :1]
+    offset = ego - member_state
+    is_self = torch.arange(member_state.shape[1], device=member_state.device) == 0
+    tokens = torch.where(is_self[None, :, None], ego - member_goal[:, :1], offset)
     return tokens * mask.unsqueeze(-1).to(tokens.dtype)
+
+
+def positions_only(relative: Tensor) -> Tensor:
+    """Token features with the velocity coordinates zeroed (the matched head's potential
+    depends on positions only, spec §3.1). Shapes: ``[..., 4]`` → ``[..., 4]``."""
+    return torch.cat([relative[..., :2], torch.zeros_like(relative[..., 2:])], dim=-1)
 
 
 def energy_tokens(relative: Tensor, mask: Tensor, offset: float = 1e-3) -> Tensor:

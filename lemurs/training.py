@@ -71,6 +71,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch import Tensor
 
 from lemurs.backbones import BACKBONES
+from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
 from lemurs.head import PortHamiltonianPolicy, create_policy
 from lemurs.loggers import (
     RunCSVLogger,
@@ -97,6 +98,11 @@ __all__ = [
 
 #: Keys of the data module that are linked into the model (set once, under ``data.``).
 LINKED_DATA_KEYS = ("task", "robots", "variant", "step")
+#: Seed of the closed-loop validation starts (``lemurs evaluate`` uses seed 0 by default, so
+#: the checkpoint is never chosen on the starts it is reported on).
+CLOSED_LOOP_SEED = 7919
+#: ``--best_by``: the metric that chooses ``best.ckpt``.
+BEST_BY = {"closed_loop": "val_final_distance", "val_loss": "val_loss"}
 CHECKPOINT_DIR = "checkpoints"
 LAST_CHECKPOINT = "last"
 BEST_CHECKPOINT = "best"
@@ -115,6 +121,8 @@ SUMMARY_KEYS = (
     "parameters",
     "steps",
     "best_val_loss",
+    "best_by",
+    "best_score",
     "final_val_loss",
     "untrained_val_loss",
     "wall_time_s",
@@ -180,12 +188,30 @@ class LemursModule(pl.LightningModule):
     Args:
         backbone: registered backbone name (``lemurs list``).
         backbone_options: extra keyword arguments of the backbone.
+        structure: ``"matched"`` (the executed closed loop is port-Hamiltonian, spec §3.1) or
+            ``"paper"`` (the paper's head, spec §3).
+        anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
+            potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods.
         dynamics: ``"robots"`` (``ṗ = v, v̇ = u``) or ``"desired"`` (``ẋ = (J − R)∇H``).
         solver: torchdiffeq method of the rollout (``"euler"`` in the paper).
         adjoint: gradients by the adjoint method instead of through the solver.
         lr: Adam's learning rate (paper: 1e-3).
+        closed_loop_robots: team sizes of the closed-loop validation: at every validation the
+            policy runs ``closed_loop_trials`` seeded 10 s rollouts under what the robots
+            execute at each size, logged as ``val_final_distance_n{n}`` and, averaged over the
+            sizes, ``val_final_distance`` (the best checkpoint's metric with
+            ``--best_by closed_loop``). ``None``: the training size; ``[]``: off.
+        closed_loop_trials: rollouts per size of that validation.
+        relabel_every: every this many steps, roll the policy out and label windows from the
+            states it visits with the expert (:class:`~lemurs.closed_loop.ExpertRelabelling`);
+            0 (default) off. Each step then also fits ``relabel_batch`` of those windows per size.
+        relabel_robots: team sizes to relabel at (``None``: the training size).
+        relabel_batch: relabelled windows per size in every training batch.
+        window_curriculum: window lengths (samples) used in turn over equal parts of
+            ``max_steps``, each at most ``data.window`` (the data's windows are cut to the
+            current length); ``None``: always ``data.window``.
         task, robots, variant, step: the task (linked from ``data.*`` by the CLI).
 
     The policy is ``self.policy``; ``self.hparams["policy_config"]`` holds the keyword
@@ -205,12 +231,20 @@ class LemursModule(pl.LightningModule):
         self,
         backbone: str = "self_attention",
         backbone_options: Optional[dict[str, Any]] = None,
+        structure: Literal["matched", "paper"] = "matched",
+        anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
         j_form: Optional[Literal["gyrator", "general"]] = None,
         hops: PositiveInt = 1,
         dynamics: Literal["robots", "desired"] = "robots",
         solver: Literal["euler", "midpoint", "rk4", "dopri5"] = "euler",
         adjoint: bool = False,
         lr: PositiveFloat = 1e-3,
+        closed_loop_robots: Optional[list[PositiveInt]] = None,
+        closed_loop_trials: PositiveInt = 10,
+        relabel_every: int = 0,
+        relabel_robots: Optional[list[PositiveInt]] = None,
+        relabel_batch: PositiveInt = 50,
+        window_curriculum: Optional[list[PositiveInt]] = None,
         task: str = "fixed_swapping",
         robots: PositiveInt = 4,
         variant: Optional[str] = None,
@@ -226,6 +260,8 @@ class LemursModule(pl.LightningModule):
             variant=variant,
             task_options=task_options,
             backbone_options=dict(backbone_options or {}),
+            structure=structure,
+            anchor=anchor,
             j_form=j_form,
             hops=int(hops),
             dynamics=dynamics,
@@ -234,15 +270,58 @@ class LemursModule(pl.LightningModule):
         )
         self.hparams["policy_config"] = self.policy.config
         self.lr = float(lr)
+        self.closed_loop_robots = [int(robots)] if closed_loop_robots is None else [int(n) for n in closed_loop_robots]
+        self.closed_loop_trials = int(closed_loop_trials)
+        if relabel_every < 0:
+            raise ValueError(f"relabel_every must be ≥ 0 (0: off), got {relabel_every}")
+        self.relabel_every = int(relabel_every)
+        self.relabel_batch = int(relabel_batch)
+        self.relabelling: ExpertRelabelling | None = None
+        self.best_val_loss: float | None = None  # the lowest val_loss seen in fit (summary.json)
+        self._relabel_robots = [int(robots)] if relabel_robots is None else [int(n) for n in relabel_robots]
+        self.window_curriculum = [int(w) for w in window_curriculum] if window_curriculum else None
+        if self.window_curriculum is not None and min(self.window_curriculum) < 2:
+            raise ValueError(f"window_curriculum lengths must be ≥ 2 samples, got {self.window_curriculum}")
+        for size in set(self.closed_loop_robots) | set(self._relabel_robots):
+            if not self.policy.any_team_size and size != int(robots):
+                raise ValueError(
+                    f"backbone {self.policy.backbone_name!r} runs at its training team size {robots} only; "
+                    f"closed_loop_robots / relabel_robots cannot include {size}"
+                )
 
     # -- the loss ----------------------------------------------------------------------
-    def compute_loss(self, batch: Mapping[str, Tensor]) -> tuple[Tensor, Tensor]:
+    def current_window(self) -> int | None:
+        """The window length of the curriculum at this step (``None``: the data's)."""
+        if self.window_curriculum is None or self._trainer is None:
+            return None
+        max_steps = max(int(self.trainer.max_steps or 0), 1)
+        stage = min(len(self.window_curriculum) - 1, self.global_step * len(self.window_curriculum) // max_steps)
+        return self.window_curriculum[stage]
+
+    def compute_loss(self, batch: Mapping[str, Tensor], training: bool = False) -> tuple[Tensor, Tensor]:
         """:func:`window_loss` of a batch dict.
 
+        In training, batches of other team sizes (``batch["extra"]``, ``data.mixed_robots``)
+        and relabelled windows add their window losses weighted by ``n / n_b`` (per robot,
+        scaled to the training size), averaged over the parts; the curriculum cuts the windows.
+
         Shapes:
-            returns the loss ``[]`` and the rollout ``[window, batch, robots, 4]``
+            returns the loss ``[]`` and the rollout ``[window, batch, robots, 4]`` (training size)
         """
-        return window_loss(self.policy, batch["trajectory"], batch["goal"])
+        window = self.current_window() if training else None
+        loss, prediction = window_loss(self.policy, batch["trajectory"][:window], batch["goal"])
+        if not training:
+            return loss, prediction
+        robots = int(batch["goal"].shape[1])
+        parts = [loss]
+        extra = list(batch.get("extra") or [])
+        if self.relabelling is not None:
+            extra += [b for n in self.relabelling.robots if (b := self.relabelling.batch(n, self.relabel_batch)) is not None]
+        for other in extra:
+            other_loss, other_prediction = window_loss(self.policy, other["trajectory"][:window], other["goal"])
+            self._check_finite(other_loss, other_prediction, "training")
+            parts.append(other_loss * robots / int(other["goal"].shape[1]))
+        return torch.stack(parts).mean(), prediction
 
     @staticmethod
     def batch_size_of(batch: Mapping[str, Tensor]) -> int:
@@ -269,8 +348,18 @@ class LemursModule(pl.LightningModule):
         raise TrainingDiverged(self.global_step, what)
 
     # -- Lightning hooks ---------------------------------------------------------------
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        if self.relabel_every and self.global_step % self.relabel_every == 0 and self.global_step > 0:
+            if self.relabelling is None:
+                window = int(batch["trajectory"].shape[0])
+                self.relabelling = ExpertRelabelling(
+                    self._relabel_robots, trials=20, windows=self.relabel_batch * 2, window=window,
+                    capacity=self.relabel_batch * 10, seed=int(torch.initial_seed()) % (2**31),
+                )
+            self.relabelling.refresh(self.policy)
+
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
-        loss, prediction = self.compute_loss(batch)
+        loss, prediction = self.compute_loss(batch, training=True)
         self._check_finite(loss, prediction, "training")
         self.log("train_loss", loss, on_step=True, on_epoch=False, prog_bar=True, batch_size=self.batch_size_of(batch))
         return loss
@@ -295,8 +384,28 @@ class LemursModule(pl.LightningModule):
     def validation_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
         return self._evaluation_step(batch, "val")
 
+    def on_validation_epoch_end(self) -> None:
+        """The closed-loop validation (``closed_loop_robots``): final distance after 10 s."""
+        loss = self.trainer.callback_metrics.get("val_loss")
+        if self.trainer.state.fn == "fit" and loss is not None and math.isfinite(float(loss)):
+            self.best_val_loss = min(self.best_val_loss, float(loss)) if self.best_val_loss is not None else float(loss)
+        if not self.closed_loop_robots:
+            return
+        means = []
+        for robots in self.closed_loop_robots:
+            distance = closed_loop_distance(self.policy, robots, self.closed_loop_trials, seed=CLOSED_LOOP_SEED).mean()
+            self.log(f"val_final_distance_n{robots}", distance, on_step=False, on_epoch=True, sync_dist=True)
+            means.append(distance)
+        self.log("val_final_distance", torch.stack(means).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
+
     def test_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
         return self._evaluation_step(batch, "test")
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["lemurs_best_val_loss"] = self.best_val_loss
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.best_val_loss = checkpoint.get("lemurs_best_val_loss", self.best_val_loss)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         return torch.optim.Adam(self.policy.parameters(), lr=self.lr)
@@ -644,6 +753,13 @@ class LemursCLI(LightningCLI):
         parser.add_argument(
             "--checkpoint_every", type=PositiveInt, default=100, help="training steps between saves of last.ckpt"
         )
+        parser.add_argument(
+            "--best_by",
+            type=Literal["closed_loop", "val_loss"],
+            default="closed_loop",
+            help="what chooses checkpoints/best.ckpt: closed_loop (val_final_distance, the final distance to the "
+            "goals after 10 s under what the robots execute; needs model.closed_loop_robots) or val_loss",
+        )
         for option, registry in (("--model.backbone", BACKBONES), ("--data.task", TASKS)):
             action = parser._option_string_actions.get(option)
             if action is not None:  # list the registered names in --help (checked before any work)
@@ -688,9 +804,20 @@ class LemursCLI(LightningCLI):
         options = {key: model[key] for key in _module_keys() if key in model}
         try:
             with torch.random.fork_rng(devices=[]):
-                LemursModule(**options)  # dry runs: nothing is generated, the seeded generator untouched
+                module = LemursModule(**options)  # dry runs: nothing is generated, the seeded generator untouched
         except (ValueError, TypeError, UnknownNameError) as error:
             raise ConfigError(f"the model config cannot build a policy: {error}") from None
+        if (config.get("best_by") or "closed_loop") == "closed_loop" and not module.closed_loop_robots:
+            raise ConfigError(
+                "--best_by closed_loop needs the closed-loop validation: set model.closed_loop_robots "
+                "(e.g. [4, 12]) or choose --best_by val_loss"
+            )
+        mixed = data.get("mixed_robots") or []
+        if mixed and not module.policy.any_team_size:
+            raise ConfigError(
+                f"data.mixed_robots {list(mixed)} needs a backbone that works at any team size; "
+                f"{model.backbone!r} runs at n = {data.robots} only"
+            )
         try:
             self.datamodule_class(**config.data.as_dict())
         except (ValueError, TypeError, UnknownNameError) as error:
@@ -854,7 +981,7 @@ class LemursCLI(LightningCLI):
             best = ModelCheckpoint(
                 dirpath=checkpoint_dir,
                 filename=BEST_CHECKPOINT,
-                monitor="val_loss",
+                monitor=BEST_BY[config.get("best_by") or "closed_loop"],
                 mode="min",
                 save_top_k=1,
                 auto_insert_metric_name=False,
@@ -973,7 +1100,9 @@ class LemursCLI(LightningCLI):
             "data_seed": metadata["data_seed"],
             "parameters": self.model.policy.num_parameters(),
             "steps": int(trainer.global_step),
-            "best_val_loss": finite_or_none(best.best_model_score) if best is not None else None,
+            "best_val_loss": finite_or_none(self.model.best_val_loss),
+            "best_by": BEST_BY[self.config[self.subcommand].get("best_by") or "closed_loop"],
+            "best_score": finite_or_none(best.best_model_score) if best is not None else None,
             "final_val_loss": finite_or_none(final),
             "untrained_val_loss": finite_or_none(recorder.untrained_val_loss),
             "wall_time_s": round(recorder.wall_time(), 3),

@@ -420,11 +420,16 @@ class Task:
     Attributes:
         name: registry name; num_robots, step, samples, variant: the options;
         time_varying: whether the graph depends on the state; state_dim = 4; control_dim = 2.
+        goal_layout: whether the goals form a layout the team rests in (every robot on its own
+            goal, zero velocity: swapping). Flocking's goal is the origin for everyone, its
+            spacing comes from the pair potential, so it has none. The matched head anchors
+            its potential at the goal layout where there is one (spec §3.1).
     """
 
     name: ClassVar[str] = "task"
     variants: ClassVar[tuple[str, ...]] = ("release", "paper")
     time_varying: ClassVar[bool] = False
+    goal_layout: ClassVar[bool] = True
     state_dim: ClassVar[int] = STATE_DIM
     control_dim: ClassVar[int] = CONTROL_DIM
 

@@ -41,6 +41,7 @@ class FlockingTask(Task):
 
     name = "flocking"
     time_varying = True
+    goal_layout = False  # goal: the origin for every robot; spacing from the pair potential
     variants: ClassVar[tuple[str, ...]] = ("release", "paper")
     epsilon: ClassVar[float] = 0.1
     desired_distance: ClassVar[float] = 1.0  # d

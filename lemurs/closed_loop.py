@@ -1,0 +1,113 @@
+"""Training aimed at the closed loop (spec §3.1, §4): what the robots do over the 10 s.
+
+* :func:`closed_loop_distance` rolls a policy out under what the robots execute
+  (``ṗ = v, v̇ = u``) from seeded evaluation starts and returns the final distance to the
+  goals: the validation metric that chooses the best checkpoint (``val_final_distance``).
+* :class:`ExpertRelabelling` rolls the current policy out from fresh starts, labels short
+  windows from the states it visits with the task's expert (DAgger-style: the expert's own
+  closed loop from each visited state), and keeps the latest ones for training.
+
+Plain torch; the LightningModule (:mod:`lemurs.training`) calls these.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from lemurs.head import PortHamiltonianPolicy
+from lemurs.metrics import final_goal_distance
+
+#: A visited state farther than this from every goal is not relabelled (a diverging rollout:
+#: the expert's windows from there would dominate the loss).
+RELABEL_MAX_DISTANCE = 20.0
+
+
+def closed_loop_distance(
+    policy: PortHamiltonianPolicy, robots: int, trials: int = 10, seed: int = 0, steps: int | None = None
+) -> Tensor:
+    """Mean final distance to the goal per trial (``+inf`` where the rollout diverged).
+
+    The policy is rolled out with ``robots`` robots for ``steps`` steps (default the task's
+    ``K``, 10 s) under ``torch.no_grad`` from ``task.sample_evaluation_initial`` with a
+    generator seeded by ``seed`` (the starts ``lemurs evaluate`` uses for the same seed).
+
+    Shapes:
+        output: ``[trials]``
+    """
+    task = policy.task_for(robots)
+    generator = torch.Generator().manual_seed(int(seed))
+    state, goal = task.sample_evaluation_initial(trials, generator)
+    parameter = next(policy.parameters())
+    state, goal = state.to(parameter), goal.to(parameter)
+    was_training = policy.training
+    policy.eval()
+    with torch.no_grad():
+        trajectory = policy.rollout(state, goal, int(task.samples if steps is None else steps), dynamics="robots")
+    policy.train(was_training)
+    distance, _ = final_goal_distance(trajectory, goal)
+    finite = torch.isfinite(trajectory).all(dim=(0, 2, 3))
+    return torch.where(finite, distance, torch.full_like(distance, float("inf")))
+
+
+class ExpertRelabelling:
+    """A buffer of expert-labelled windows from states the policy visits (DAgger-style).
+
+    Args:
+        robots: the team sizes to relabel at.
+        trials: fresh starts rolled out per refresh and team size.
+        windows: windows labelled per refresh and team size (random visited states).
+        window: samples per window (the training window).
+        capacity: windows kept per team size (the newest).
+        seed: seed of the starts and of the chosen states.
+
+    Shapes:
+        :meth:`batch` returns ``{"trajectory": [window, B, n, 4], "goal": [B, n, 4]}``
+    """
+
+    def __init__(self, robots: list[int], trials: int, windows: int, window: int, capacity: int, seed: int = 0) -> None:
+        self.robots = list(robots)
+        self.trials = trials
+        self.windows = windows
+        self.window = window
+        self.capacity = capacity
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.buffers: dict[int, dict[str, Tensor]] = {}
+
+    def refresh(self, policy: PortHamiltonianPolicy) -> None:
+        """Roll the policy out and add expert windows from the states it visited."""
+        for robots in self.robots:
+            task = policy.task_for(robots)
+            state, goal = task.sample_initial(self.trials, self.generator)
+            parameter = next(policy.parameters())
+            state, goal = state.to(parameter), goal.to(parameter)
+            was_training = policy.training
+            policy.eval()
+            with torch.no_grad():
+                visited = policy.rollout(state, goal, int(task.samples) - 1, dynamics="robots")  # [K, T, n, 4]
+            policy.train(was_training)
+            distance = (visited[..., :2] - goal[..., :2]).norm(dim=-1).amax(dim=-1)  # [K, T]
+            usable = torch.isfinite(visited).all(dim=(-1, -2)) & (distance < RELABEL_MAX_DISTANCE)
+            candidates = usable.nonzero()
+            if candidates.shape[0] == 0:
+                continue
+            pick = candidates[torch.randint(0, candidates.shape[0], (self.windows,), generator=self.generator)]
+            starts, goals = visited[pick[:, 0], pick[:, 1]], goal[pick[:, 1]]
+            labelled = task.simulate_expert(starts.cpu(), goals.cpu(), self.window - 1).to(parameter)
+            keep = torch.isfinite(labelled).all(dim=(0, 2, 3))
+            fresh = {"trajectory": labelled[:, keep], "goal": goals[keep]}
+            old = self.buffers.get(robots)
+            if old is not None:
+                fresh = {
+                    "trajectory": torch.cat([old["trajectory"], fresh["trajectory"]], dim=1)[:, -self.capacity :],
+                    "goal": torch.cat([old["goal"], fresh["goal"]])[-self.capacity :],
+                }
+            self.buffers[robots] = fresh
+
+    def batch(self, robots: int, size: int) -> dict[str, Tensor] | None:
+        """``size`` windows drawn from the buffer of ``robots`` (``None`` while it is empty)."""
+        buffer = self.buffers.get(robots)
+        if buffer is None or buffer["goal"].shape[0] == 0:
+            return None
+        index = torch.randint(0, buffer["goal"].shape[0], (size,), generator=self.generator)
+        return {"trajectory": buffer["trajectory"][:, index], "goal": buffer["goal"][index]}
