@@ -25,6 +25,7 @@ SUITES: dict[str, str] = {
     "rollout": "lemurs.benchmarks.rollout",
     "backbones": "lemurs.benchmarks.backbones",
     "evaluate": "lemurs.benchmarks.evaluate",
+    "closed-loop": "lemurs.benchmarks.closed_loop",
 }
 
 

@@ -40,6 +40,7 @@ from lemurs.neighbourhood import (
     expand_hops,
     padded_neighbourhoods,
     positions_only,
+    range_cutoff,
     relative_from_members,
 )
 from lemurs.tasks import Task, create_task
@@ -66,9 +67,10 @@ MATCHED_R_FACTOR = (VELOCITY, R_WIDTH // VELOCITY)
 class EnergyTokens:
     """What ``H = Σ_e H^(e)`` is computed from, per ego.
 
-    ``H^(e) = Σ_s mask_s Σ_f M_{e,s,f} q_{s,f}² + Σ_s potential_s Σ_k P_{e,s,k} + kinetic_e``
+    ``H^(e) = Σ_s w_s [Σ_f M_{e,s,f} q_{s,f}² + potential_s Σ_k P_{e,s,k}] + kinetic_e``
     with ``M = h_1..6²``, ``P = h_7..25²`` the squared encodings of the H backbone run on
-    ``tokens``.
+    ``tokens`` and ``w`` the slot weights (the mask; matched on a distance-based graph: the
+    neighbour slots faded out towards the range, :func:`~lemurs.neighbourhood.range_cutoff`).
 
     Shapes:
         tokens: the H backbone's input, features ``[N, S, 6]``
@@ -76,12 +78,14 @@ class EnergyTokens:
             themselves, or their deviation from the goal layout when anchored)
         potential: ``[N, S]`` bool, slots whose 19 potential encodings count
         kinetic: ``[N]``, ``½‖v_e‖²`` (matched) or zero (paper)
+        weight: ``[N, S]`` the slot weights ``w`` (zero on padding)
     """
 
     tokens: TokenSet
     quadratic: Tensor
     potential: Tensor
     kinetic: Tensor
+    weight: Tensor
 
 
 @dataclass
@@ -249,9 +253,18 @@ class PortHamiltonianPolicy(nn.Module):
         self._check_state(state, goal)
         member, mask, weight = self.neighbourhoods(state)
         flat_state, flat_goal = state.reshape(-1, STATE), goal.reshape(-1, STATE)
-        return self.tokens_of_members(
-            flat_state[member], flat_goal[member], mask, member, weight, state.shape[0], state.shape[1]
-        )
+        member_state = flat_state[member]
+        task = self.task_for(state.shape[1])
+        if task.time_varying and self.hops == 1:
+            # A_ij as the function of the positions it is (the graph itself is built detached), so
+            # ∇H includes the derivative through the edge weights of backbones that read them
+            offset = member_state[:, :1, :VELOCITY] - member_state[..., :VELOCITY]
+            neighbour = mask.clone()
+            neighbour[:, 0] = False
+            squared = offset.pow(2).sum(-1)
+            distance = torch.where(neighbour, squared, torch.ones_like(squared)).sqrt()
+            weight = torch.where(neighbour, task.edge_weight(distance).to(weight.dtype), weight)
+        return self.tokens_of_members(member_state, flat_goal[member], mask, member, weight, state.shape[0], state.shape[1])
 
     def tokens_of_members(
         self, member_state: Tensor, member_goal: Tensor, mask: Tensor, member: Tensor, weight: Tensor, batch: int, robots: int
@@ -269,7 +282,7 @@ class PortHamiltonianPolicy(nn.Module):
         if not self.matched:
             features = energy_tokens(relative, mask, self.norm_offset)
             zero = features.new_zeros(features.shape[0])
-            return rj, EnergyTokens(rj.with_features(features), features, mask, zero)
+            return rj, EnergyTokens(rj.with_features(features), features, mask, zero, mask.to(features.dtype))
         is_self = torch.zeros_like(mask)
         is_self[:, 0] = True
         anchored = mask if self.task.goal_layout else is_self
@@ -288,7 +301,12 @@ class PortHamiltonianPolicy(nn.Module):
                 goal_features = energy_tokens(positions_only(at_goal), mask, self.norm_offset)
                 quadratic = torch.where(anchored[..., None], features - goal_features, features)
         kinetic = 0.5 * member_state[:, 0, VELOCITY:].pow(2).sum(-1)
-        return rj, EnergyTokens(rj.with_features(features), quadratic, mask & ~anchored, kinetic)
+        weight = mask.to(features.dtype)
+        radius = self.task.communication_range
+        if radius is not None:  # fade the pair terms out before the range: H continuous as edges change
+            distance = (relative[..., :VELOCITY].pow(2).sum(-1) + self.norm_offset).sqrt()
+            weight = torch.where(is_self, weight, weight * range_cutoff(distance, radius))
+        return rj, EnergyTokens(rj.with_features(features), quadratic, mask & ~anchored, kinetic, weight)
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:
         if state.dim() != 3 or state.shape[-1] != STATE:
@@ -307,10 +325,10 @@ class PortHamiltonianPolicy(nn.Module):
         term of their deviation from the goal layout, so ``U = 0`` and ``∇U = 0`` there.
         """
         encoding = self.h_encoder(energy.tokens)
-        mask = energy.tokens.mask.unsqueeze(-1).to(encoding.dtype)
-        quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * mask).sum((1, 2))
-        potential_mask = energy.potential.unsqueeze(-1).to(encoding.dtype)
-        potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_mask).sum((1, 2))
+        weight = energy.weight.unsqueeze(-1)
+        quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * weight).sum((1, 2))
+        potential_weight = weight * energy.potential.unsqueeze(-1).to(encoding.dtype)
+        potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_weight).sum((1, 2))
         return quadratic + potential + energy.kinetic
 
     def dissipation_factor(self, encoding: Tensor) -> Tensor:

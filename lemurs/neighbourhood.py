@@ -128,3 +128,21 @@ def energy_tokens(relative: Tensor, mask: Tensor, offset: float = 1e-3) -> Tenso
     return torch.cat([relative, norms], dim=-1)
 
 
+#: Fraction of the range over which :func:`range_cutoff` is 1 before it fades out.
+CUTOFF_PLATEAU = 0.5
+
+
+def range_cutoff(distance: Tensor, radius: float, plateau: float = CUTOFF_PLATEAU) -> Tensor:
+    """A C¹ weight that is 1 below ``plateau · radius`` and fades to 0 (with zero slope) at ``radius``.
+
+    ``c(s) = 1`` for ``s < h``, ``½(1 + cos(π (s − h)/(1 − h)))`` for ``h ≤ s ≤ 1``, 0 beyond, with
+    ``s = distance / radius``, ``h = plateau`` (the bump of spec §2.3). The matched head weighs its
+    pair terms with it on a distance-based graph, so a neighbour that enters or leaves the
+    range adds or removes nothing discontinuously from H (spec §3.1).
+
+    Shapes:
+        distance: any; output: the same
+    """
+    scaled = distance / radius
+    fade = 0.5 * (1.0 + torch.cos(torch.pi * (scaled - plateau) / (1.0 - plateau)))
+    return torch.where(scaled < plateau, torch.ones_like(scaled), torch.where(scaled < 1.0, fade, torch.zeros_like(scaled)))

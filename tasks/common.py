@@ -424,12 +424,16 @@ class Task:
             goal, zero velocity: swapping). Flocking's goal is the origin for everyone, its
             spacing comes from the pair potential, so it has none. The matched head anchors
             its potential at the goal layout where there is one (spec §3.1).
+        communication_range: the disk graph's range, ``None`` for a fixed graph (the matched
+            head fades its pair terms out before it, so H stays continuous when edges change).
     """
 
     name: ClassVar[str] = "task"
     variants: ClassVar[tuple[str, ...]] = ("release", "paper")
     time_varying: ClassVar[bool] = False
     goal_layout: ClassVar[bool] = True
+    #: Range of a distance-based communication graph (metres); ``None`` for a fixed graph.
+    communication_range: ClassVar[float | None] = None
     state_dim: ClassVar[int] = STATE_DIM
     control_dim: ClassVar[int] = CONTROL_DIM
 
@@ -514,6 +518,15 @@ class Task:
     def graph(self, state: Tensor) -> Graph:
         """Communication graph of every team in ``state`` ``[B, n, 4]`` (see :class:`Graph`)."""
         raise NotImplementedError
+
+    def edge_weight(self, distance: Tensor) -> Tensor:
+        """The weighted adjacency ``A_ij`` of an edge of length ``distance`` (``[E] → [E]``).
+
+        Fixed graphs weigh every edge 1; distance-based graphs override this with the weight
+        their :meth:`graph` uses, so that learned energies see ``A_ij`` as the function of the
+        positions it is (the head differentiates through it).
+        """
+        return torch.ones_like(distance)
 
     def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """The expert's control. Shapes: ``[B, n, 4], [B, n, 4] → [B, n, 2]``."""

@@ -1,0 +1,150 @@
+"""Closed-loop quality of trained policies against the targets of spec §3.1.
+
+Every completed run of a sweep (``lemurs sweep SPEC``; e.g. ``configs/sweeps/closed_loop_cpu.yaml``
+for the default recipe, 3 tasks × 3 seeds) is evaluated from its ``best.ckpt`` with
+:func:`lemurs.evaluate.evaluate` — the same seeded starts for the expert and the policy, 10 s
+under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` size. One row per
+(variant, task, n), mean over the seeds (``*_per_seed`` lists every seed):
+
+- ``final_learned`` / ``final_expert``: mean final distance to the goals [m]; ``ratio`` their
+  quotient; target ``ratio ≤ 3`` (and, on fixed swapping, no worse than the authors'
+  release's learned flow: 0.069 / 0.037 / 0.045 m at n = 4 / 12 / 64, ``release_m``);
+- ``min_distance_ratio``: the learned rollout's minimum inter-robot distance over the
+  expert's; target ≥ 0.5;
+- ``h_nonincreasing``: fraction of executed steps along which H does not rise; target ≥ 0.99
+  for the matched head;
+- ``diverged``: diverged trials over all trials; target 0;
+- ``loss_n_over_train_n``: test loss per robot at n over that at the training size;
+  target ≤ 10 at n = 64.
+
+``meets`` lists the targets a row misses (``-`` when it meets them all). No timing: the
+``--repeats`` option is unused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+from typing import Any
+
+#: Final distance of the authors' release's learned flow on fixed swapping (spec §6), per n.
+RELEASE_FIXED_SWAPPING = {4: 0.069, 12: 0.037, 64: 0.045}
+TARGET_RATIO = 3.0
+TARGET_MIN_DISTANCE_RATIO = 0.5
+TARGET_H_NONINCREASING = 0.99
+TARGET_LOSS_GROWTH = 10.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sweep", required=True, help="sweep directory (lemurs sweep ...), e.g. sweeps/closed_loop_cpu")
+    parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], help="team sizes (default 4 12 64)")
+    parser.add_argument("--trials", type=int, default=10, help="trials per team size (default 10)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
+
+
+def _variant(entry: dict[str, Any]) -> str:
+    """The run's options besides task, backbone and seed, as ``key=value`` text."""
+    overrides = entry.get("axes") or entry.get("overrides") or {}
+    return ", ".join(f"{key}={value}" for key, value in sorted(overrides.items())) or "default"
+
+
+def evaluate_run(checkpoint: Path, robots: list[int], trials: int, seed: int) -> dict[int, dict[str, Any]]:
+    """The trial means of one checkpoint's evaluation, per team size."""
+    from lemurs.evaluate import evaluate
+
+    report = evaluate(checkpoint, robots=robots, trials=trials, seed=seed, progress=False, write=False)
+    structure = report["policy_config"].get("structure", "paper")
+    result: dict[int, dict[str, Any]] = {}
+    for record in report["team_sizes"]:
+        if record["status"] != "evaluated":
+            continue
+        metric = {name: values.get("mean") for name, values in record["metrics"].items()}
+        diverged = record["metrics"]["diverged"]
+        result[int(record["robots"])] = {
+            "structure": structure,
+            "final_learned": metric["final_distance_learned"],
+            "final_expert": metric["final_distance_expert"],
+            "min_learned": metric["min_distance_learned"],
+            "min_expert": metric["min_distance_expert"],
+            "h_nonincreasing": metric["energy_nonincreasing"],
+            "loss_per_robot": metric["loss_per_robot"],
+            "diverged": round((diverged["mean"] or 0.0) * diverged["total"]),
+            "trials": diverged["total"],
+        }
+    return result
+
+
+def _mean(values: list[float | None]) -> float | None:
+    finite = [v for v in values if v is not None]
+    return statistics.fmean(finite) if finite else None
+
+
+def _misses(row: dict[str, Any]) -> str:
+    missed = []
+    if row["ratio"] is None or row["ratio"] > TARGET_RATIO:
+        missed.append(f"ratio>{TARGET_RATIO:g}")
+    release = row.get("release_m")
+    if release is not None and (row["final_learned"] is None or row["final_learned"] > release):
+        missed.append("release")
+    if row["min_distance_ratio"] is None or row["min_distance_ratio"] < TARGET_MIN_DISTANCE_RATIO:
+        missed.append("min distance")
+    if row["structure"] == "matched" and (row["h_nonincreasing"] or 0.0) < TARGET_H_NONINCREASING:
+        missed.append("H")
+    if row["diverged"]:
+        missed.append("diverged")
+    growth = row.get("loss_n_over_train_n")
+    if row["robots"] == 64 and (growth is None or growth > TARGET_LOSS_GROWTH):
+        missed.append("loss growth")
+    return ", ".join(missed) or "-"
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    from lemurs.sweep import load_index
+
+    sweep = Path(args.sweep)
+    index = load_index(sweep)
+    completed = [entry for entry in index["runs"] if entry.get("status") == "completed"]
+    if not completed:
+        raise SystemExit(f"lemurs bench closed-loop: no completed runs in {str(sweep)!r}; run 'lemurs sweep' first")
+    groups: dict[tuple[str, str, str], list[tuple[int, dict[int, dict[str, Any]]]]] = {}
+    for entry in completed:
+        run_dir = Path(entry["run_dir"])
+        run_dir = run_dir if run_dir.is_absolute() else sweep / run_dir
+        checkpoint = run_dir / "checkpoints" / "best.ckpt"
+        result = evaluate_run(checkpoint, list(args.robots), args.trials, args.seed)
+        key = (_variant(entry), entry["task"], entry["backbone"])
+        groups.setdefault(key, []).append((int(entry.get("seed", 0)), result))
+    rows = []
+    for (variant, task, backbone), seeds in groups.items():
+        train_n = {int(r) for _, result in seeds for r in result}
+        for robots in args.robots:
+            per_seed = [result[robots] for _, result in seeds if robots in result]
+            if not per_seed:
+                continue
+            smallest = min(train_n)
+            base_loss = _mean([result[smallest]["loss_per_robot"] for _, result in seeds if smallest in result])
+            row: dict[str, Any] = {
+                "variant": variant,
+                "task": task,
+                "backbone": backbone,
+                "robots": robots,
+                "seeds": len(per_seed),
+                "structure": per_seed[0]["structure"],
+                "final_learned": _mean([r["final_learned"] for r in per_seed]),
+                "final_expert": _mean([r["final_expert"] for r in per_seed]),
+            }
+            row["ratio"] = (
+                row["final_learned"] / row["final_expert"] if row["final_learned"] is not None and row["final_expert"] else None
+            )
+            row["release_m"] = RELEASE_FIXED_SWAPPING.get(robots) if task == "fixed_swapping" else None
+            min_learned, min_expert = _mean([r["min_learned"] for r in per_seed]), _mean([r["min_expert"] for r in per_seed])
+            row["min_distance_ratio"] = min_learned / min_expert if min_learned is not None and min_expert else None
+            row["h_nonincreasing"] = _mean([r["h_nonincreasing"] for r in per_seed])
+            row["diverged"] = sum(r["diverged"] for r in per_seed)
+            loss = _mean([r["loss_per_robot"] for r in per_seed])
+            row["loss_n_over_train_n"] = loss / base_loss if loss is not None and base_loss else None
+            row["meets"] = _misses(row)
+            row["final_learned_per_seed"] = [r["final_learned"] for r in per_seed]
+            rows.append(row)
+    return rows
