@@ -1,7 +1,12 @@
-"""Properties of the port-Hamiltonian head, for every registered backbone that runs any team size.
+"""Properties of the port-Hamiltonian head, for every registered backbone and task.
 
-A backbone registered later is picked up here automatically (spec §3: J skew, R PSD, H ≥ 0,
-passivity, locality, permutation equivariance, any team size, finite gradients).
+A backbone or task registered later is picked up here automatically (spec §3: J skew, R PSD,
+H ≥ 0, passivity, locality, permutation equivariance, any team size, finite gradients).
+The structural guarantees run for every backbone at its own team size; the properties that
+need one set of weights across team sizes (equivariance, any team size) run for the backbones
+that support it. References are built here, independently of the head's pairwise operators:
+dense J and R assembled block by block from the encodings as spec §3 writes them, and ∇H from
+central differences of ``policy.energy``.
 """
 
 from __future__ import annotations
@@ -13,9 +18,11 @@ import lemurs
 from lemurs.backbones import backbone_class, list_backbones
 from lemurs.head import PortHamiltonianPolicy
 from lemurs.neighbourhood import expand_hops, padded_neighbourhoods
+from lemurs.tasks import list_tasks
 
-ANY_SIZE = [name for name in list_backbones() if backbone_class(name).any_team_size]
-TASKS = ["fixed_swapping", "time_varying_swapping", "flocking"]
+ALL = list_backbones()
+ANY_SIZE = [name for name in ALL if backbone_class(name).any_team_size]
+TASKS = list_tasks()
 
 
 def randomise(policy: PortHamiltonianPolicy, seed: int) -> PortHamiltonianPolicy:
@@ -42,28 +49,127 @@ def test_self_attention_parameter_counts():
     assert lemurs.create_policy("lemurs", "flocking").num_parameters() == 2208  # alias
 
 
-@pytest.mark.parametrize("backbone", ANY_SIZE)
+GYRATOR = torch.tensor([[0.0, 0, 1, 0], [0, 0, 0, 1], [-1, 0, 0, 0], [0, -1, 0, 0]], dtype=torch.float64)
+#: Backbones whose H reads the graph's edge weights: on a time-varying graph the weights move
+#: with the robots, and the head differentiates H with the weights held fixed (its graph is
+#: built from the detached state), so its ∇H is not the derivative of its H there.
+WEIGHTED_H = {"gnn", "gnnsa"}
+TIME_VARYING = [name for name in TASKS if lemurs.create_task(name).time_varying]
+
+
+def gradient_gap(backbone: str, task_name: str):
+    """The known gap above, as a strict expected failure: fixing it turns these cases into failures."""
+    known = backbone in WEIGHTED_H and task_name in TIME_VARYING
+    reason = "∇H leaves out the derivative of the time-varying graph weights that this backbone's H reads"
+    mark = pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
+    return pytest.param(backbone, task_name, marks=mark if known else ())
+
+
+def reference_operators(policy: PortHamiltonianPolicy, state, goal):
+    """Dense J and R, ``[B, 4n, 4n]`` in float64, assembled block by block from the encodings as spec §3 writes them.
+
+    R: each (ego e, member m) token gives Z = B Bᵀ (B its 16 R encodings as a 4×4 matrix); the self token adds
+    Z to [R]_ee, a neighbour token adds the edge Laplacian [[Z, −Z], [−Z, Z]] on robots (e, m).
+    J: gyrator [J]_ee = z_e [[0, I], [−I, 0]] (z_e the self token's scalar); general [J]_em += Z^J_em and
+    [J]_me −= (Z^J_em)ᵀ. Independent of the head's pairwise operators, which never form the matrices.
+    """
+    with torch.no_grad():
+        tokens, _ = policy.tokens(state, goal)
+        r_encoding = policy.r_encoder(tokens).double()
+        j_encoding = policy.j_encoder(tokens).double()
+    egos = tokens.num_egos
+    interconnection = torch.zeros(4 * egos, 4 * egos, dtype=torch.float64)
+    dissipation = torch.zeros(4 * egos, 4 * egos, dtype=torch.float64)
+
+    def block(a: int, b: int):
+        return slice(4 * a, 4 * a + 4), slice(4 * b, 4 * b + 4)
+
+    for ego in range(egos):
+        for slot in range(tokens.num_slots):
+            if not tokens.mask[ego, slot]:
+                continue
+            member = int(tokens.member[ego, slot])
+            factor = r_encoding[ego, slot].view(4, 4)
+            weight = factor @ factor.T
+            dissipation[block(ego, ego)] += weight
+            if slot > 0:
+                dissipation[block(member, member)] += weight
+                dissipation[block(ego, member)] -= weight
+                dissipation[block(member, ego)] -= weight
+            if policy.j_form == "general":
+                pair = j_encoding[ego, slot].view(4, 4)
+                interconnection[block(ego, member)] += pair
+                interconnection[block(member, ego)] -= pair.T
+        if policy.j_form == "gyrator":
+            interconnection[block(ego, ego)] = j_encoding[ego, 0, 0] * GYRATOR
+    batch, size = state.shape[0], 4 * state.shape[1]
+    teams = range(batch)
+    return (
+        torch.stack([interconnection[b * size:(b + 1) * size, b * size:(b + 1) * size] for b in teams]),
+        torch.stack([dissipation[b * size:(b + 1) * size, b * size:(b + 1) * size] for b in teams]),
+    )
+
+
+def finite_difference_gradient(policy: PortHamiltonianPolicy, state, goal, epsilon: float = 1e-6):
+    """∇H by central differences of ``policy.energy`` (one batched call), ``[B, n, 4]``; use float64."""
+    batch, robots, _ = state.shape
+    shifts = torch.eye(4 * robots, dtype=state.dtype).view(4 * robots, 1, robots, 4) * epsilon
+    plus = (state.unsqueeze(0) + shifts).reshape(-1, robots, 4)
+    minus = (state.unsqueeze(0) - shifts).reshape(-1, robots, 4)
+    goals = goal.unsqueeze(0).expand(4 * robots, -1, -1, -1).reshape(-1, robots, 4)
+    with torch.no_grad():
+        difference = (policy.energy(plus, goals) - policy.energy(minus, goals)) / (2 * epsilon)
+    return difference.view(4 * robots, batch).T.reshape(batch, robots, 4)
+
+
+@pytest.mark.parametrize("backbone", ALL)
 @pytest.mark.parametrize("task_name", TASKS)
 @pytest.mark.parametrize("j_form", ["gyrator", "general"])
 def test_structure_skew_psd_energy_passivity(backbone, task_name, j_form):
+    """Every backbone, at its own team size: fixed-size backbones are built for each n checked."""
     for robots in (4, 12):
         policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots, j_form=j_form), seed=robots)
         state, goal = random_state(policy.task, batch=3, seed=robots)
         interconnection, dissipation = policy.dense_operators(state, goal)
+        reference_j, reference_r = reference_operators(policy, state, goal)
+        scale = reference_r.abs().amax(dim=(1, 2)).clamp(min=1.0)
+        # the head's operators are the matrices spec §3 defines
+        assert torch.allclose(interconnection.double(), reference_j, atol=1e-5 * float(scale.max()))
+        assert torch.allclose(dissipation.double(), reference_r, atol=1e-5 * float(scale.max()))
+        # J skew, R symmetric PSD (eigenvalues of the dense matrix), for these arbitrary weights
         assert torch.allclose(interconnection, -interconnection.transpose(1, 2), atol=1e-6)
-        assert torch.allclose(dissipation, dissipation.transpose(1, 2), atol=1e-5)
-        scale = dissipation.abs().amax(dim=(1, 2)).clamp(min=1.0)
+        assert torch.allclose(dissipation, dissipation.transpose(1, 2), atol=1e-5 * float(scale.max()))
         eigenvalues = torch.linalg.eigvalsh(dissipation.double())
         assert (eigenvalues.min(dim=1).values / scale >= -1e-6).all()
+        assert (eigenvalues.max(dim=1).values > 0).all()  # R is not trivially zero
         with torch.no_grad():
             evaluation = policy.evaluate(state, goal)
-        assert (evaluation.energy >= 0).all()
-        # the pairwise operators equal the dense matrices
-        dense_flow = (interconnection - dissipation) @ evaluation.gradient.reshape(3, -1, 1)
-        assert torch.allclose(dense_flow.view_as(evaluation.flow), evaluation.flow, atol=1e-4 * float(scale.max()))
+        assert (evaluation.energy >= 0).all() and (evaluation.energy > 0).any()
+        # the flow is (J − R)∇H with the dense reference matrices
+        gradient = evaluation.gradient.double().reshape(3, -1, 1)
+        dense_flow = ((reference_j - reference_r) @ gradient).view_as(evaluation.flow)
+        flow_scale = float(dense_flow.abs().max().clamp(min=1.0))
+        assert torch.allclose(evaluation.flow.double(), dense_flow, atol=1e-5 * flow_scale)
         # passivity: ∇Hᵀ (J − R) ∇H = −∇Hᵀ R ∇H ≤ 0 along the desired flow
         power = (evaluation.gradient * evaluation.flow).flatten(1).sum(1)
         assert (power <= 1e-6 * evaluation.gradient.flatten(1).pow(2).sum(1).clamp(min=1)).all()
+        dissipated = (gradient.transpose(1, 2) @ reference_r @ gradient).flatten()
+        assert torch.allclose(power.double(), -dissipated, rtol=1e-4, atol=1e-6 * float(dissipated.abs().max().clamp(min=1)))
+
+
+@pytest.mark.parametrize(
+    "backbone, task_name", [gradient_gap(backbone, task_name) for backbone in ALL for task_name in TASKS]
+)
+def test_gradient_is_the_derivative_of_the_energy(backbone, task_name):
+    """The ∇H the head uses equals central differences of H (float64), every backbone at its own size."""
+    robots = 6
+    policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots), seed=21).double()
+    state, goal = random_state(policy.task, batch=2, seed=21)
+    state, goal = state.double(), goal.double()
+    with torch.no_grad():
+        gradient = policy.evaluate(state, goal).gradient
+    reference = finite_difference_gradient(policy, state, goal)
+    assert torch.allclose(gradient, reference, rtol=1e-5, atol=1e-6 * float(reference.abs().max()))
 
 
 def test_block_sparsity_follows_the_graph():
@@ -79,10 +185,10 @@ def test_block_sparsity_follows_the_graph():
     assert (blocks_r[ring] > 0).all()
 
 
-@pytest.mark.parametrize("backbone", ANY_SIZE)
+@pytest.mark.parametrize("backbone", ALL)
 @pytest.mark.parametrize("hops", [1, 2])
 def test_locality_fixed_ring(backbone, hops):
-    """u_0 depends only on robots within 3k hops of robot 0 on the ring."""
+    """u_0 depends only on robots within 3k hops of robot 0 on the ring (fixed-size backbones built for 16)."""
     robots = 16
     policy = randomise(lemurs.create_policy(backbone, "fixed_swapping", robots=robots, hops=hops), seed=hops)
     state, goal = random_state(policy.task, 1, 1)
@@ -101,8 +207,8 @@ def test_locality_fixed_ring(backbone, hops):
         assert (policy.control(moved, goal)[0, 0] - base).abs().max() > 1e-6
 
 
-@pytest.mark.parametrize("backbone", ANY_SIZE)
-@pytest.mark.parametrize("task_name", ["time_varying_swapping", "flocking"])
+@pytest.mark.parametrize("backbone", ALL)
+@pytest.mark.parametrize("task_name", TIME_VARYING)
 def test_locality_time_varying(backbone, task_name):
     """A robot far from robot 0's neighbourhood can move anywhere far without changing u_0."""
     policy = randomise(lemurs.create_policy(backbone, task_name, robots=12), seed=5)
@@ -153,7 +259,8 @@ def test_same_weights_any_team_size_and_finite_gradients(backbone):
         policy.zero_grad()
         loss.backward()
         for name, parameter in policy.named_parameters():
-            assert parameter.grad is not None and torch.isfinite(parameter.grad).all(), name
+            assert parameter.grad is not None, f"{name} gets no gradient"
+            assert torch.isfinite(parameter.grad).all() and parameter.grad.abs().sum() > 0, name
 
 
 def test_two_hop_neighbourhoods_match_graph_powers():
@@ -186,20 +293,44 @@ def test_rollout_is_euler_of_the_robot_dynamics_and_policy():
             assert torch.allclose(trajectory[step + 1], x, atol=1e-5)
 
 
-def test_desired_flow_dynamics_and_matching_error():
-    robots_policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", robots=4), 4)
-    desired_policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, dynamics="desired")
+@pytest.mark.parametrize("backbone", ALL)
+def test_desired_flow_dynamics_and_matching_error(backbone):
+    """Executed and desired fields, and the matching residual ‖[(J − R)∇H]_p − v‖ from dense J, R and a finite-difference ∇H."""
+    robots_policy = randomise(lemurs.create_policy(backbone, "fixed_swapping", robots=4), 4).double()
+    desired_policy = lemurs.create_policy(backbone, "fixed_swapping", robots=4, dynamics="desired").double()
     desired_policy.load_state_dict(robots_policy.state_dict())
     state, goal = random_state(robots_policy.task, 2, 1)
+    state, goal = state.double(), goal.double()
+    interconnection, dissipation = reference_operators(robots_policy, state, goal)
+    gradient = finite_difference_gradient(robots_policy, state, goal).reshape(2, -1, 1)
+    reference_flow = ((interconnection - dissipation) @ gradient).view(2, 4, 4)
+    tolerance = 1e-6 * float(reference_flow.abs().max().clamp(min=1.0))
     with torch.no_grad():
-        flow = desired_policy.evaluate(state, goal).flow
-        assert torch.allclose(desired_policy.vector_field(state, goal), flow)
+        desired = desired_policy.vector_field(state, goal)
         executed = robots_policy.vector_field(state, goal)
-        assert torch.allclose(executed[..., 2:], flow[..., 2:])
-        assert torch.allclose(executed[..., :2], state[..., 2:])
         mismatch = robots_policy.matching_error(state, goal)
-        assert torch.allclose(mismatch, (flow[..., :2] - state[..., 2:]).norm(dim=-1))
-        assert mismatch.shape == (2, 4) and (mismatch > 0).any()
+    assert torch.allclose(desired, reference_flow, atol=tolerance)
+    assert torch.allclose(executed[..., 2:], reference_flow[..., 2:], atol=tolerance)  # v̇ = u
+    assert torch.equal(executed[..., :2], state[..., 2:])  # ṗ = v
+    residual = torch.stack([
+        torch.stack([torch.dist(reference_flow[b, i, :2], state[b, i, 2:]) for i in range(4)]) for b in range(2)
+    ])
+    assert mismatch.shape == (2, 4)
+    assert torch.allclose(mismatch, residual, atol=tolerance)
+    assert (residual > 1e-3).all()  # random weights do not satisfy the matching condition
+
+
+def test_matching_error_hand_example():
+    """A policy with zero weights has H = 0, so (J − R)∇H = 0 and the residual is ‖v‖: (3, 4) → 5, (0, 0) → 0."""
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=2)
+    with torch.no_grad():
+        for parameter in policy.parameters():
+            parameter.zero_()
+    state = torch.tensor([[[3.0, -1.5, 3.0, 4.0], [-3.0, 1.5, 0.0, 0.0]]])
+    goal = torch.tensor([[[-3.0, 1.5, 0.0, 0.0], [3.0, -1.5, 0.0, 0.0]]])
+    with torch.no_grad():
+        assert policy.matching_error(state, goal).tolist() == [[5.0, 0.0]]
+        assert policy.energy(state, goal).tolist() == [0.0]
 
 
 def test_energy_decreases_along_the_desired_flow():
@@ -209,6 +340,33 @@ def test_energy_decreases_along_the_desired_flow():
         trajectory = policy.rollout(state, goal, steps=40, step=1e-3, solver="rk4")
         energy = torch.stack([policy.energy(x, goal) for x in trajectory])
     assert (energy[1:] <= energy[:-1] + 1e-4 * energy[:-1].abs()).all()
+    assert (energy[-1] < energy[0]).all()  # and it does dissipate
+
+
+@pytest.mark.parametrize(
+    "backbone, task_name", [gradient_gap(backbone, task_name) for backbone in ALL for task_name in TASKS]
+)
+def test_energy_rate_along_the_desired_flow_is_minus_the_dissipation(backbone, task_name):
+    """dH/dt along f = (J − R)∇H, as a central difference of H in time, equals −∇Hᵀ R ∇H ≤ 0 (float64).
+
+    No integration: random weights make the flow too stiff for a fixed-step rollout, and the
+    difference (H(x + h f) − H(x − h f)) / 2h is the time derivative of H itself.
+    """
+    robots = 6
+    policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots), seed=33).double()
+    state, goal = random_state(policy.task, batch=3, seed=33)
+    state, goal = state.double(), goal.double()
+    with torch.no_grad():
+        evaluation = policy.evaluate(state, goal)
+    flow = evaluation.flow
+    step = 1e-6 / float(flow.abs().max().clamp(min=1.0))
+    with torch.no_grad():
+        rate = (policy.energy(state + step * flow, goal) - policy.energy(state - step * flow, goal)) / (2 * step)
+    _, dissipation = reference_operators(policy, state, goal)
+    gradient = evaluation.gradient.reshape(3, -1, 1)
+    dissipated = (gradient.transpose(1, 2) @ dissipation @ gradient).flatten()
+    assert (dissipated > 0).all()
+    assert torch.allclose(rate, -dissipated, rtol=1e-4, atol=1e-8 * float(dissipated.max()))
 
 
 @pytest.mark.parametrize("solver", ["midpoint", "rk4", "dopri5"])
