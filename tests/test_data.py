@@ -17,7 +17,9 @@ from lemurs.data import (
     window_starts,
 )
 from lemurs.registry import UnknownNameError
-from lemurs.tasks import create_task
+from lemurs.tasks import create_task, list_tasks
+
+VALID_TASKS = "valid tasks: " + ", ".join(list_tasks())  # from the registry: a new task is listed too
 
 SMALL = {"robots": 4, "trajectories": 6, "samples": 40}
 
@@ -187,7 +189,7 @@ def test_default_cache_dir_from_environment(tmp_path, monkeypatch):
 @pytest.mark.parametrize(
     "options, error, message",
     [
-        ({"task": "nope"}, UnknownNameError, "valid tasks: fixed_swapping, flocking, time_varying_swapping"),
+        ({"task": "nope"}, UnknownNameError, VALID_TASKS),
         ({"variant": "fancy"}, ValueError, "valid variants: release, paper"),
         ({"robots": 3}, ValueError, "even"),
         ({"robots": 1}, ValueError, "at least 2"),
@@ -222,7 +224,7 @@ def test_generate_cli_and_plot(tmp_path, capsys):
 @pytest.mark.parametrize(
     "arguments, message",
     [
-        (["--task", "nope"], "unknown task 'nope'; valid tasks: fixed_swapping, flocking, time_varying_swapping"),
+        (["--task", "nope"], f"unknown task 'nope'; {VALID_TASKS}"),
         (["--task", "flocking", "--variant", "x"], "valid variants: release, paper"),
         (["--task", "fixed_swapping", "--robots", "5"], "even"),
         (["--task", "time_varying_swapping", "--robots", "1"], "at least 2"),

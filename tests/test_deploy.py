@@ -17,9 +17,13 @@ def randomise(policy, seed):
     return policy
 
 
+TASKS = lemurs.list_tasks()  # a task registered later is deployed here too
+ANY_SIZE = [name for name in lemurs.list_backbones() if lemurs.backbones.backbone_class(name).any_team_size]
+FIXED_SIZE = [name for name in lemurs.list_backbones() if not lemurs.backbones.backbone_class(name).any_team_size]
+
 CASES = [
     (task_name, robots, j_form)
-    for task_name in ("fixed_swapping", "time_varying_swapping", "flocking")
+    for task_name in TASKS
     for robots in (4, 12, 64)
     for j_form in ("gyrator", "general")
     if robots < 64 or j_form == "gyrator" or task_name == "time_varying_swapping"
@@ -53,10 +57,8 @@ def test_deployment_refuses_two_hop_policies():
         DistributedTeam(policy).control(state, goal)
 
 
-@pytest.mark.parametrize(
-    "backbone", [name for name in lemurs.list_backbones() if lemurs.backbones.backbone_class(name).any_team_size]
-)
-@pytest.mark.parametrize("task_name", ["fixed_swapping", "time_varying_swapping"])
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+@pytest.mark.parametrize("task_name", TASKS)
 def test_every_any_size_backbone_deploys(backbone, task_name):
     policy = randomise(lemurs.create_policy(backbone, task_name, robots=12), 0)
     state, goal = policy.task.sample_initial(1, torch.Generator().manual_seed(3))
@@ -67,9 +69,24 @@ def test_every_any_size_backbone_deploys(backbone, task_name):
     assert torch.allclose(distributed / scale, centralised / scale, atol=1e-5)
 
 
-def test_mlp_deploys_at_its_own_team_size():
-    policy = randomise(lemurs.create_policy("mlp", "fixed_swapping", robots=4), 1)
+#: Backbones whose encoding of an ego reads its neighbours' adjacency rows (the graph shift), which the
+#: three rounds do not carry: they refuse a one-robot token set (documented in lemurs.deploy).
+NEEDS_WHOLE_TEAMS = {"gnn", "gnnsa"}
+
+
+@pytest.mark.parametrize("backbone", FIXED_SIZE)
+@pytest.mark.parametrize("task_name", TASKS)
+def test_mlp_deploys_at_its_own_team_size(backbone, task_name):
+    """Every fixed-size backbone deploys at the team size it was built for, or refuses clearly (graph shift)."""
+    policy = randomise(lemurs.create_policy(backbone, task_name, robots=4), 1)
     state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))
+    if task_name == "flocking":  # a tighter team, so that robots have neighbours
+        state[..., :2] *= 0.5
     with torch.no_grad():
         centralised = policy.control(state, goal)
-    assert torch.allclose(DistributedTeam(policy).control(state, goal), centralised, atol=1e-5)
+    if backbone in NEEDS_WHOLE_TEAMS:
+        with pytest.raises(ValueError, match="needs the token sets of whole teams"):
+            DistributedTeam(policy).control(state, goal)
+        return
+    scale = centralised.abs().max().clamp(min=1.0)
+    assert torch.allclose(DistributedTeam(policy).control(state, goal) / scale, centralised / scale, atol=1e-5)

@@ -7,7 +7,7 @@ derivation is in the comments); none comes from the code under test.
 from __future__ import annotations
 
 import math
-import time
+import re
 
 import pytest
 import torch
@@ -25,8 +25,10 @@ from lemurs.tasks.common import (
     robot_dynamics,
 )
 
-TASKS = ["fixed_swapping", "time_varying_swapping", "flocking"]
+TASKS = list_tasks()  # a task registered later is picked up by every task-parametrised test
+PAPER_TASKS = {"fixed_swapping", "time_varying_swapping", "flocking"}
 SWAPPING = ["fixed_swapping", "time_varying_swapping"]
+TIME_VARYING = [name for name in TASKS if create_task(name).time_varying]
 
 
 def team(positions, velocities=None):
@@ -51,7 +53,8 @@ def edges(graph: Graph) -> list[tuple[int, int]]:
 
 
 def test_registered_tasks_and_attributes():
-    assert list_tasks() == sorted(TASKS)
+    assert PAPER_TASKS <= set(list_tasks())
+    assert list_tasks() == sorted(set(list_tasks()))
     for name in TASKS:
         task = create_task(name)
         assert isinstance(task, Task)
@@ -107,7 +110,7 @@ def test_flocking_accepts_odd_teams_and_both_variants_agree():
 
 
 def test_unknown_task_lists_valid_names():
-    with pytest.raises(UnknownNameError, match="valid tasks: fixed_swapping, flocking, time_varying_swapping"):
+    with pytest.raises(UnknownNameError, match="valid tasks: " + re.escape(", ".join(list_tasks())) + "$"):
         create_task("swap")
 
 
@@ -290,32 +293,24 @@ def test_cell_list_equals_brute_force(robots, batch, radius):
     assert source[target == nan_node].tolist() == [nan_node]
 
 
-def test_large_teams_use_the_cell_list_and_are_fast(monkeypatch):
+@pytest.mark.parametrize("name", TIME_VARYING)
+def test_large_teams_use_the_cell_list(monkeypatch, name):
+    """A time-varying graph of 1024 robots is built without the all-pairs search, and is sparse.
+
+    (Speed is measured by ``lemurs bench``, not asserted here.)
+    """
+
     def no_brute_force(*args, **kwargs):
         raise AssertionError("brute force used for a large team")
 
     monkeypatch.setattr(common, "_disk_pairs_bruteforce", no_brute_force)
-    for name in ("time_varying_swapping", "flocking"):
-        task = create_task(name, robots=1024)
-        state, goal = task.sample_initial(1, torch.Generator().manual_seed(0))
-        state[..., :2] = torch.rand(1, 1024, 2, generator=torch.Generator().manual_seed(1)) * 40
-        task.graph(state)  # warm up
-        start = time.perf_counter()
-        for _ in range(5):
-            graph = task.graph(state)
-            task.expert_control(state, goal)
-        assert (time.perf_counter() - start) / 5 < 0.25
-        assert graph.edge_index.shape[1] < 1024 * 40  # sparse, not n²
-    monkeypatch.undo()
-    for name in TASKS:
-        task = create_task(name, robots=4)
-        state, goal = task.sample_initial(400, torch.Generator().manual_seed(0))
-        task.expert_control(state, goal)
-        start = time.perf_counter()
-        for _ in range(10):
-            task.graph(state)
-            task.expert_control(state, goal)
-        assert (time.perf_counter() - start) / 10 < 0.05
+    task = create_task(name, robots=1024)
+    state, goal = task.sample_initial(1, torch.Generator().manual_seed(0))
+    state[..., :2] = torch.rand(1, 1024, 2, generator=torch.Generator().manual_seed(1)) * 40
+    graph = task.graph(state)
+    control = task.expert_control(state, goal)
+    assert control.shape == (1, 1024, 2) and torch.isfinite(control).all()
+    assert 1024 < graph.edge_index.shape[1] < 1024 * 40  # self loops plus some neighbours, not n²
 
 
 # ---------------------------------------------------------------------------------------
@@ -426,6 +421,8 @@ def reference_control(name, variant, state, goal):
     for b in range(batch):
         for i in range(n):
             p, v = s[b][i][:2], s[b][i][2:]
+            if name not in PAPER_TASKS:
+                raise NotImplementedError(f"no independent expert reference for task {name!r}: add one here")
             if name == "flocking":
                 u = [-0.4 * p[k] - 0.8 * v[k] for k in range(2)]
             else:

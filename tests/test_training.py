@@ -348,7 +348,7 @@ def test_cli_reports_divergence_in_one_line(tmp_path: Path, monkeypatch, capsys)
     [
         (["--model.nonsense", "1"], "nonsense"),
         (["--model.backbone", "transformerish"], "unknown backbone 'transformerish'; valid backbones: "),
-        (["--data.task", "herding"], "unknown task 'herding'; valid tasks: fixed_swapping, flocking"),
+        (["--data.task", "herding"], "unknown task 'herding'; valid tasks: " + ", ".join(lemurs.list_tasks())),
         (["--trainer.max_steps", "many"], "max_steps"),
         (["--model.lr", "fast"], "lr"),
         (["--model.solver", "rk45"], "solver"),
