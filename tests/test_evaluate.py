@@ -16,9 +16,10 @@ import torch
 from PIL import Image
 
 import lemurs
+import lemurs.evaluate
+from lemurs import training
 from lemurs.checkpoints import CheckpointError, save_policy
 from lemurs.evaluate import EvaluationError, evaluate, evaluate_team_size, main
-from lemurs.metrics import trajectory_loss
 
 HORIZON = 0.8  # seconds: 20 steps of 0.04 s
 
@@ -106,7 +107,62 @@ def test_metrics_are_reproducible_and_match_a_direct_computation(checkpoint: Pat
     with torch.no_grad():
         learned = policy.rollout(state, goal, 10)
     assert torch.equal(first.expert, expert)
-    assert first.record["trials"]["loss_per_robot"] == pytest.approx(trajectory_loss(learned, expert).tolist(), rel=1e-5)
+    assert torch.equal(first.learned, learned)
+    # the metrics written out term by term (spec §4), in float64 Python arithmetic
+    samples, trials, robots = len(learned) - 1, 3, 8
+    learned, expert, goal = learned.double().tolist(), expert.double().tolist(), goal.double().tolist()
+    for trial in range(trials):
+        squared = [
+            sum((learned[r][trial][i][c] - expert[r][trial][i][c]) ** 2 for i in range(robots) for c in range(4))
+            for r in range(1, samples + 1)
+        ]
+        loss = sum(squared) / samples / robots
+        final = [math.dist(learned[-1][trial][i][:2], goal[trial][i][:2]) for i in range(robots)]
+        closest = min(
+            math.dist(learned[r][trial][i][:2], learned[r][trial][j][:2])
+            for r in range(samples + 1) for i in range(robots) for j in range(i + 1, robots)
+        )
+        record = first.record["trials"]
+        assert record["loss_per_robot"][trial] == pytest.approx(loss, rel=1e-5)
+        assert record["final_distance_learned"][trial] == pytest.approx(sum(final) / robots, rel=1e-5)
+        assert record["final_distance_max_learned"][trial] == pytest.approx(max(final), rel=1e-5)
+        assert record["min_distance_learned"][trial] == pytest.approx(closest, rel=1e-5)
+
+
+def test_metrics_of_a_policy_at_rest_against_hand_worked_values(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Zero weights: H = 0, u = 0, so the robots stay at their starts; the expert path is made up by hand.
+
+    Robots start at rest at (0, 0) and (3, 4) (5 m apart); goals (0, 1) and (3, 2); the expert visits
+    (0, 0.5), (3, 3) and then the goals. Per step the squared errors are 0.25 + 1 and 1 + 4, so the loss
+    is (1.25 + 5) / 2 steps / 2 robots = 1.5625; learned final distances 1 and 2 (mean 1.5, max 2,
+    not within 0.2 m); the expert ends on the goals; the learned pair stays 5 m apart, the expert's
+    comes to √(3² + 1²) = √10 m; H stays 0, so every step is non-increasing and the final/start ratio is
+    undefined; v = 0 and (J − R)∇H = 0, so the matching residual is 0.
+    """
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=2)
+    with torch.no_grad():
+        for parameter in policy.parameters():
+            parameter.zero_()
+
+    def at(*positions):
+        return torch.tensor([[[x, y, 0.0, 0.0] for x, y in positions]])
+
+    start, goal = at((0, 0), (3, 4)), at((0, 1), (3, 2))
+    expert = torch.stack([start, at((0, 0.5), (3, 3)), goal])
+    monkeypatch.setattr(lemurs.evaluate, "expert_rollouts", lambda task, trials, steps, seed: (start, goal, expert))
+    result = evaluate_team_size(policy, 2, trials=1, steps=2)
+    assert torch.equal(result.learned, torch.stack([start] * 3))
+    trials = result.record["trials"]
+    assert trials["loss_per_robot"] == [pytest.approx(1.5625)]
+    assert trials["final_distance_learned"] == [pytest.approx(1.5)]
+    assert trials["final_distance_max_learned"] == [pytest.approx(2.0)]
+    assert trials["final_distance_expert"] == [0.0] and trials["final_distance_max_expert"] == [0.0]
+    assert trials["goal_reached_learned"] == [0.0] and trials["goal_reached_expert"] == [1.0]
+    assert trials["min_distance_learned"] == [pytest.approx(5.0)]
+    assert trials["min_distance_expert"] == [pytest.approx(math.sqrt(10))]
+    assert trials["close_pairs_learned"] == [0.0] and trials["close_pairs_expert"] == [0.0]
+    assert trials["energy_nonincreasing"] == [1.0] and trials["energy_final_ratio"] == [None]
+    assert trials["matching_residual"] == [0.0] and trials["diverged"] == [0.0]
 
 
 def test_cli_prints_the_table_and_writes_to_out(checkpoint: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
@@ -117,7 +173,6 @@ def test_cli_prints_the_table_and_writes_to_out(checkpoint: Path, tmp_path: Path
     assert (tmp_path / "eval" / "evaluation.json").is_file() and (tmp_path / "eval" / "evaluation.md").is_file()
 
 
-@pytest.mark.skipif("mlp" not in lemurs.list_backbones(), reason="the mlp backbone is not registered")
 def test_fixed_size_backbone_reports_why_other_sizes_are_missing(tmp_path: Path) -> None:
     path = save_policy(tiny_policy("mlp", steps=1), tmp_path / "mlp.ckpt")
     report = evaluate(path, robots=[4, 8, 16], trials=1, horizon=0.4, progress=False, out=tmp_path / "out")
@@ -139,7 +194,12 @@ def test_flocking_goal_is_the_centroid_at_the_origin() -> None:
     record = report["team_sizes"][0]
     assert record["goal_reference"] == "centroid"
     assert any("origin" in note for note in report["notes"])
-    assert record["metrics"]["goal_reached_expert"]["mean"] is not None
+    # reached = the expert team's final centroid within 0.2 m of the origin, per trial
+    result = evaluate_team_size(policy, 4, trials=2, steps=5)
+    centroid = result.expert[-1, :, :, :2].double().mean(dim=1)
+    reached = [float(math.hypot(*c.tolist()) <= 0.2) for c in centroid]
+    assert result.record["trials"]["goal_reached_expert"] == reached
+    assert record["metrics"]["goal_reached_expert"]["mean"] == pytest.approx(sum(reached) / 2)
 
 
 def test_task_mismatch_is_a_clear_error(checkpoint: Path, capsys: pytest.CaptureFixture) -> None:
@@ -233,7 +293,6 @@ def test_cli_scalability_of_something_that_is_not_a_sweep(tmp_path: Path, capsys
 
 
 def test_real_fit_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    training = pytest.importorskip("lemurs.training")
     monkeypatch.setenv("WANDB_MODE", "disabled")
     config = Path(__file__).resolve().parents[1] / "configs" / "quickstart.yaml"
     summary = training.fit([
