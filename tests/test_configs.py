@@ -9,6 +9,7 @@ The paper-protocol values of the experiment configs are checked on the resolved 
 
 from __future__ import annotations
 
+import csv
 import json
 from pathlib import Path
 from typing import Any
@@ -55,6 +56,11 @@ def leaves(tree: Any, prefix: str = "") -> dict[str, Any]:
     return {prefix[:-1]: tree}
 
 
+def read_metrics(run_dir: Path) -> list[dict[str, str]]:
+    with open(run_dir / "metrics.csv", newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
 def resolved_config(arguments: list[str], capsys: pytest.CaptureFixture) -> dict[str, Any]:
     with pytest.raises(SystemExit) as caught:
         cli_main(["fit", *arguments, "--print_config"])
@@ -87,7 +93,13 @@ def test_config_trains_a_few_steps(path: Path, tmp_path_factory: pytest.TempPath
     ]  # fmt: skip
     summary = fit(arguments)
     assert summary["status"] == "completed" and summary["steps"] == 2
-    assert summary["final_val_loss"] is not None and summary["untrained_val_loss"] is not None
+    # the summary's losses are the ones the logger wrote to metrics.csv, and are real losses
+    rows = read_metrics(Path(summary["run_dir"]))
+    untrained = [float(row["untrained_val_loss"]) for row in rows if row.get("untrained_val_loss")]
+    validation = [float(row["val_loss"]) for row in rows if row.get("val_loss")]
+    assert len(untrained) == 1 and validation, f"{path.name}: metrics.csv lacks the validation losses"
+    assert summary["untrained_val_loss"] == pytest.approx(untrained[0]) and untrained[0] > 0
+    assert summary["final_val_loss"] == pytest.approx(validation[-1]) and validation[-1] > 0
     run_dir = Path(summary["run_dir"])
     written = leaves(yaml.safe_load((run_dir / "config.yaml").read_text()))
     for key, value in leaves(content).items():
@@ -95,7 +107,10 @@ def test_config_trains_a_few_steps(path: Path, tmp_path_factory: pytest.TempPath
             continue
         assert key in written, f"{path.name}: {key} is not part of the resolved config"
         assert written[key] == value, f"{path.name}: {key} = {written[key]!r} in the run, {value!r} in the file"
-    assert json.loads((run_dir / "summary.json").read_text()) == summary
+    stored = json.loads((run_dir / "summary.json").read_text())
+    assert (stored["status"], stored["steps"]) == ("completed", 2)
+    assert Path(stored["run_dir"]) == run_dir and run_dir.parent == tmp_path / "runs"
+    assert stored["final_val_loss"] == pytest.approx(validation[-1])
 
 
 @pytest.mark.parametrize("task", TASKS)

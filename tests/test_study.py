@@ -7,7 +7,10 @@ runs through the real ``lemurs sweep`` → ``lemurs fit`` → ``lemurs compare``
 
 from __future__ import annotations
 
+import csv
 import json
+import math
+from pathlib import Path
 
 import pytest
 
@@ -16,6 +19,11 @@ from lemurs.scalability import scalability
 from lemurs.sweep import run_sweep
 
 pytestmark = pytest.mark.slow
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as handle:
+        return list(csv.DictReader(handle))
 
 TINY = {
     "trainer.max_steps": 3,
@@ -46,7 +54,18 @@ def test_miniature_study_end_to_end(tmp_path, monkeypatch):
     out = tmp_path / "comparison" / "compare"
     for name in ("curves.png", "comparison.md", "groups.csv", "runs.csv"):
         assert (out / name).is_file(), name
-    assert "self_attention" in (out / "comparison.md").read_text() and tables
+    # one group per backbone over both seeds; best loss = mean over seeds of each run's lowest logged val_loss
+    groups = {row["backbone"]: row for row in read_csv(out / "groups.csv")}
+    assert set(groups) == {"self_attention", "mlp"}
+    for backbone, group in groups.items():
+        assert (group["task"], group["runs"], group["seeds"]) == ("time_varying_swapping", "2", "0 1")
+        lowest = [
+            min(float(row["val_loss"]) for row in read_csv(Path(run["run_dir"]) / "metrics.csv") if row.get("val_loss"))
+            for run in index["runs"] if run["backbone"] == backbone
+        ]
+        assert float(group["best_val_loss_mean"]) == pytest.approx(sum(lowest) / 2, rel=1e-6)
+    assert (groups["self_attention"]["parameters"], groups["mlp"]["parameters"]) == ("2208", "4448")
+    assert [row["name"] for row in tables["runs"]] == [run["name"] for run in index["runs"]]
 
     study = {
         "name": "mini_scalability",
@@ -62,7 +81,11 @@ def test_miniature_study_end_to_end(tmp_path, monkeypatch):
     }
     run_sweep(study, sweep_dir=tmp_path / "scalability", progress=False)
     report = scalability(tmp_path / "scalability", robots=[4, 8, 16], trials=2, horizon=0.4, progress=False)
-    assert report
+    # every run (trained at n = 4 and n = 8) evaluated at every requested size, none missing
+    rows = {(row["train_robots"], row["robots"]): row for row in report["rows"]}
+    assert set(rows) == {(train, robots) for train in (4, 8) for robots in (4, 8, 16)}
+    assert all(row["runs"] == 1 and math.isfinite(row["loss_per_robot_mean"]) and row["loss_per_robot_mean"] > 0 for row in rows.values())
+    assert report["missing"] == {}
     written = {path.name for path in (tmp_path / "scalability").rglob("*") if path.is_file()}
     assert any(name.endswith(".png") for name in written)
     assert any(name.endswith(".csv") for name in written)

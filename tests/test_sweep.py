@@ -26,6 +26,7 @@ import pytest
 import yaml
 
 from lemurs import sweep as sweep_module
+from lemurs import training
 from lemurs.sweep import (
     SweepError,
     SweepSpecError,
@@ -486,7 +487,8 @@ def ray_head(monkeypatch):
     Ray's processes share the process group of the ``ray start`` that launched them (run in
     its own session), so teardown stops exactly them, by that group id.
     """
-    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'lemurs[ray]'")
+    import ray  # noqa: F401  (the ray extra is part of the test environment: scripts/test.sh installs dev,ray)
+
     token = secrets.token_hex(16)  # Ray's token authentication; the driver needs the same token
     monkeypatch.setenv("RAY_AUTH_TOKEN", token)
     temp = tempfile.mkdtemp(prefix="lemurs-ray-", dir="/tmp")  # short: Ray's unix sockets live here
@@ -602,7 +604,6 @@ def test_ray_launcher_runs_every_run_as_a_task_on_an_existing_cluster(tmp_path, 
 
 
 def test_ray_launcher_names_an_unreachable_cluster(tmp_path, fake_fit):
-    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'lemurs[ray]'")
     command, calls = fake_fit
     path = write_spec(tmp_path / "spec.yaml", tiny_spec())
     port = _free_port()  # nothing listens there
@@ -744,7 +745,6 @@ def test_wandb_export_refuses_what_a_grid_cannot_express(tmp_path):
 
 def test_exported_command_is_valid_for_lemurs_fit(tmp_path, capsys):
     """One exported grid point, parsed by the real `lemurs fit` (``--print_config``, nothing trained)."""
-    training = pytest.importorskip("lemurs.training")
     spec = load_spec(SWEEPS / "ablation_attention_depth.yaml")
     document = yaml.safe_load(export_wandb_sweep(spec, tmp_path / "w.yaml", sweep_dir=tmp_path / "sweep").read_text())
     combination = {

@@ -66,7 +66,11 @@ def tiny(tmp_path: Path, *extra: str, steps: int = 6, name: str | None = None, w
 
 
 def read_metrics(run_dir: Path) -> list[dict[str, str]]:
-    with open(run_dir / "metrics.csv", newline="") as handle:
+    return read_metrics_file(run_dir / "metrics.csv")
+
+
+def read_metrics_file(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as handle:
         return list(csv.DictReader(handle))
 
 
@@ -516,7 +520,10 @@ def test_sigkill_mid_training_then_resume_from_last_checkpoint(tmp_path: Path) -
     assert steps_of(read_metrics(run_dir)) == list(range(steps))  # continuous: no gaps, no repeats
     assert (run_dir / "config-resume-1.yaml").is_file() and (run_dir / "config.yaml").is_file()
     assert (run_dir / f"metrics-before-resume-{checkpointed}.csv").is_file()
-    assert summary["untrained_val_loss"] is not None  # carried over from the first process
+    # carried over from the first process: the value it logged at step 0, before the kill
+    before = read_metrics_file(run_dir / f"metrics-before-resume-{checkpointed}.csv")
+    untrained = [float(row["untrained_val_loss"]) for row in before if row.get("untrained_val_loss")]
+    assert len(untrained) == 1 and summary["untrained_val_loss"] == pytest.approx(untrained[0])
 
 
 def test_ddp_with_two_cpu_processes(tmp_path: Path) -> None:
