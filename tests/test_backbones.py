@@ -13,7 +13,7 @@ import torch
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone, list_backbones
 from lemurs.head import create_policy
 from lemurs.neighbourhood import energy_tokens, padded_neighbourhoods, relative_states
-from lemurs.tasks import create_task
+from lemurs.tasks import create_task, list_tasks
 
 torch.set_num_threads(1)
 
@@ -63,7 +63,7 @@ def windows(policy, batch: int = 6, steps: int = 4, seed: int = 0):
 
 
 # -- every backbone -----------------------------------------------------------------------
-@pytest.mark.parametrize("task_name", ["fixed_swapping", "flocking"])
+@pytest.mark.parametrize("task_name", list_tasks())
 @pytest.mark.parametrize("role,in_features,out_features", ROLES)
 @pytest.mark.parametrize("name", ALL)
 def test_forward_shapes(name, role, in_features, out_features, task_name):
