@@ -102,10 +102,11 @@ class RobotController:
         with torch.no_grad():
             rj = rj.with_features(rj.features.detach())
             factor = policy.dissipation_factor(policy.r_encoder(rj))[0]
-            self.z_r = _embed(policy, factor @ factor.transpose(-1, -2))  # [S, 4, 4], Z^R_ij = B Bᵀ
+            # Z^R_ij = B Bᵀ: [S, 4, 4] (paper) or the velocity block [S, 2, 2] (matched), sent as is
+            self.z_r = factor @ factor.transpose(-1, -2)
             j_encoding = policy.j_encoder(rj)
             general = policy.j_form == "general"
-            self.z_j = _embed(policy, policy.interconnection_block(j_encoding)[0]) if general else j_encoding[0]
+            self.z_j = policy.interconnection_block(j_encoding)[0] if general else j_encoding[0]
         self.order = order
         self.own_energy_gradient = energy_gradient[0]
         outgoing = {}
@@ -128,11 +129,16 @@ class RobotController:
             self.r_blocks[j] = -edge
             own_r = own_r + edge
             if self.policy.j_form == "general":
-                self.j_blocks[j] = self.z_j[slot] - received[j][1].T
+                self.j_blocks[j] = _embed(self.policy, self.z_j[slot] - received[j][1].T)
+        self.r_blocks = {j: _embed(self.policy, block) for j, block in self.r_blocks.items()}
+        own_r = _embed(self.policy, own_r)
         self.r_blocks[self.index] = own_r
         if self.policy.matched:
             # [J]_ii = [[0, I], [−I, J_vv,ii]]: the canonical block plus the velocity coupling
-            coupling = self.z_j[0] - self.z_j[0].T if self.policy.j_form == "general" else self.z_j[0, 0] * _VELOCITY_GYRATOR.to(own_r)
+            if self.policy.j_form == "general":
+                coupling = _embed(self.policy, self.z_j[0] - self.z_j[0].T)
+            else:
+                coupling = self.z_j[0, 0] * _VELOCITY_GYRATOR.to(own_r)
             self.j_blocks[self.index] = _GYRATOR.to(own_r) + coupling
         elif self.policy.j_form == "general":
             self.j_blocks[self.index] = self.z_j[0] - self.z_j[0].T

@@ -30,9 +30,11 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("structure", ["matched", "paper"])
 @pytest.mark.parametrize("task_name, robots, j_form", CASES)
-def test_distributed_equals_centralised(task_name, robots, j_form):
-    policy = randomise(lemurs.create_policy("self_attention", task_name, robots=robots, j_form=j_form), robots)
+def test_distributed_equals_centralised(task_name, robots, j_form, structure):
+    policy = lemurs.create_policy("self_attention", task_name, robots=robots, j_form=j_form, structure=structure)
+    policy = randomise(policy, robots)
     task = policy.task
     state, goal = task.sample_initial(1, torch.Generator().manual_seed(robots))
     if task_name == "flocking":  # a tighter team, so that robots have neighbours
@@ -46,8 +48,11 @@ def test_distributed_equals_centralised(task_name, robots, j_form):
     graph = task.graph(state)
     degree = torch.bincount(graph.edge_index[1], minlength=robots).float() - 1  # without the self loop
     assert summary["messages_per_robot"] == pytest.approx(3 * degree.mean().item())
-    j_floats = 16 if j_form == "general" else 0
-    assert summary["floats_per_robot"] == pytest.approx(degree.mean().item() * (4 + 4 + 16 + j_floats + 4))
+    if structure == "paper":  # per neighbour: x_j; ∂H^(i)/∂x_j, Z^R_ij (4×4), Z^J_ij (4×4); ∂H/∂x_i
+        per_neighbour = 4 + 4 + 16 + (16 if j_form == "general" else 0) + 4
+    else:  # x_j and its goal x̄_j; ∂H^(i)/∂x_j, Z^R_ij and Z^J_ij on the velocity block (2×2); ∂H/∂x_i
+        per_neighbour = 4 + 4 + 4 + 4 + (4 if j_form == "general" else 0) + 4
+    assert summary["floats_per_robot"] == pytest.approx(degree.mean().item() * per_neighbour)
 
 
 def test_deployment_refuses_two_hop_policies():

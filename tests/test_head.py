@@ -1,4 +1,5 @@
-"""Properties of the port-Hamiltonian head, for every registered backbone and task.
+"""Properties of the paper's port-Hamiltonian head (``structure="paper"``, spec §3), for every
+registered backbone and task (the matched structure of spec §3.1: ``tests/test_matched.py``).
 
 A backbone or task registered later is picked up here automatically (spec §3: J skew, R PSD,
 H ≥ 0, passivity, locality, permutation equivariance, any team size, finite gradients).
@@ -23,6 +24,12 @@ from lemurs.tasks import list_tasks
 ALL = list_backbones()
 ANY_SIZE = [name for name in ALL if backbone_class(name).any_team_size]
 TASKS = list_tasks()
+TIME_VARYING = [name for name in TASKS if lemurs.create_task(name).time_varying]
+
+
+def paper_policy(*args, **options) -> PortHamiltonianPolicy:
+    """``lemurs.create_policy`` with the paper's head."""
+    return lemurs.create_policy(*args, structure="paper", **options)
 
 
 def randomise(policy: PortHamiltonianPolicy, seed: int) -> PortHamiltonianPolicy:
@@ -42,29 +49,14 @@ def random_state(task, batch: int, seed: int, spread: float = 1.0):
 
 
 def test_self_attention_parameter_counts():
-    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4)
+    policy = paper_policy("self_attention", "fixed_swapping", robots=4)
     counts = [sum(p.numel() for p in m.parameters()) for m in (policy.r_encoder, policy.j_encoder, policy.h_encoder)]
     assert counts == [736, 616, 856]
     assert policy.num_parameters() == 2208
-    assert lemurs.create_policy("lemurs", "flocking").num_parameters() == 2208  # alias
+    assert paper_policy("lemurs", "flocking").num_parameters() == 2208  # alias
 
 
 GYRATOR = torch.tensor([[0.0, 0, 1, 0], [0, 0, 0, 1], [-1, 0, 0, 0], [0, -1, 0, 0]], dtype=torch.float64)
-#: Backbones whose H reads the graph's edge weights: on a time-varying graph the weights move
-#: with the robots, and the head differentiates H with the weights held fixed (its graph is
-#: built from the detached state), so its ∇H is not the derivative of its H there.
-WEIGHTED_H = {"gnn", "gnnsa"}
-TIME_VARYING = [name for name in TASKS if lemurs.create_task(name).time_varying]
-
-
-def gradient_gap(backbone: str, task_name: str):
-    """The known gap above, as a strict expected failure: fixing it turns these cases into failures."""
-    known = backbone in WEIGHTED_H and task_name in TIME_VARYING
-    reason = "∇H leaves out the derivative of the time-varying graph weights that this backbone's H reads"
-    mark = pytest.mark.xfail(strict=True, raises=AssertionError, reason=reason)
-    return pytest.param(backbone, task_name, marks=mark if known else ())
-
-
 def reference_operators(policy: PortHamiltonianPolicy, state, goal):
     """Dense J and R, ``[B, 4n, 4n]`` in float64, assembled block by block from the encodings as spec §3 writes them.
 
@@ -128,7 +120,7 @@ def finite_difference_gradient(policy: PortHamiltonianPolicy, state, goal, epsil
 def test_structure_skew_psd_energy_passivity(backbone, task_name, j_form):
     """Every backbone, at its own team size: fixed-size backbones are built for each n checked."""
     for robots in (4, 12):
-        policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots, j_form=j_form), seed=robots)
+        policy = randomise(paper_policy(backbone, task_name, robots=robots, j_form=j_form), seed=robots)
         state, goal = random_state(policy.task, batch=3, seed=robots)
         interconnection, dissipation = policy.dense_operators(state, goal)
         reference_j, reference_r = reference_operators(policy, state, goal)
@@ -158,12 +150,12 @@ def test_structure_skew_psd_energy_passivity(backbone, task_name, j_form):
 
 
 @pytest.mark.parametrize(
-    "backbone, task_name", [gradient_gap(backbone, task_name) for backbone in ALL for task_name in TASKS]
+    "backbone, task_name", [(backbone, task_name) for backbone in ALL for task_name in TASKS]
 )
 def test_gradient_is_the_derivative_of_the_energy(backbone, task_name):
     """The ∇H the head uses equals central differences of H (float64), every backbone at its own size."""
     robots = 6
-    policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots), seed=21).double()
+    policy = randomise(paper_policy(backbone, task_name, robots=robots), seed=21).double()
     state, goal = random_state(policy.task, batch=2, seed=21)
     state, goal = state.double(), goal.double()
     with torch.no_grad():
@@ -173,7 +165,7 @@ def test_gradient_is_the_derivative_of_the_energy(backbone, task_name):
 
 
 def test_block_sparsity_follows_the_graph():
-    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", robots=8, j_form="general"), 3)
+    policy = randomise(paper_policy("self_attention", "fixed_swapping", robots=8, j_form="general"), 3)
     state, goal = random_state(policy.task, 1, 0)
     interconnection, dissipation = policy.dense_operators(state, goal)
     blocks_r = dissipation[0].view(8, 4, 8, 4).abs().sum((1, 3))
@@ -190,7 +182,7 @@ def test_block_sparsity_follows_the_graph():
 def test_locality_fixed_ring(backbone, hops):
     """u_0 depends only on robots within 3k hops of robot 0 on the ring (fixed-size backbones built for 16)."""
     robots = 16
-    policy = randomise(lemurs.create_policy(backbone, "fixed_swapping", robots=robots, hops=hops), seed=hops)
+    policy = randomise(paper_policy(backbone, "fixed_swapping", robots=robots, hops=hops), seed=hops)
     state, goal = random_state(policy.task, 1, 1)
     with torch.no_grad():
         base = policy.control(state, goal)[0, 0]
@@ -211,7 +203,7 @@ def test_locality_fixed_ring(backbone, hops):
 @pytest.mark.parametrize("task_name", TIME_VARYING)
 def test_locality_time_varying(backbone, task_name):
     """A robot far from robot 0's neighbourhood can move anywhere far without changing u_0."""
-    policy = randomise(lemurs.create_policy(backbone, task_name, robots=12), seed=5)
+    policy = randomise(paper_policy(backbone, task_name, robots=12), seed=5)
     generator = torch.Generator().manual_seed(0)
     positions = torch.rand(1, 12, 2, generator=generator) * 40.0  # sparse: mostly isolated robots
     positions[0, 0] = torch.tensor([0.0, 0.0])
@@ -234,7 +226,7 @@ def test_locality_time_varying(backbone, task_name):
 @pytest.mark.parametrize("task_name", TASKS)
 def test_permutation_equivariance(backbone, task_name):
     robots = 8
-    policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots), seed=11)
+    policy = randomise(paper_policy(backbone, task_name, robots=robots), seed=11)
     state, goal = random_state(policy.task, 2, 3)
     if task_name == "fixed_swapping":  # relabellings that keep the ring: rotation and reflection
         permutations = [torch.roll(torch.arange(robots), 3), torch.flip(torch.arange(robots), [0])]
@@ -249,7 +241,7 @@ def test_permutation_equivariance(backbone, task_name):
 
 @pytest.mark.parametrize("backbone", ANY_SIZE)
 def test_same_weights_any_team_size_and_finite_gradients(backbone):
-    policy = lemurs.create_policy(backbone, "time_varying_swapping", robots=4)
+    policy = paper_policy(backbone, "time_varying_swapping", robots=4)
     for robots in (4, 12, 64):
         task = policy.task_for(robots)
         state, goal = task.sample_initial(2, torch.Generator().manual_seed(robots))
@@ -282,7 +274,7 @@ def test_two_hop_neighbourhoods_match_graph_powers():
 
 
 def test_rollout_is_euler_of_the_robot_dynamics_and_policy():
-    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", robots=4), 2)
+    policy = randomise(paper_policy("self_attention", "fixed_swapping", robots=4), 2)
     state, goal = random_state(policy.task, 2, 0)
     with torch.no_grad():
         trajectory = policy.rollout(state, goal, steps=5)
@@ -296,8 +288,8 @@ def test_rollout_is_euler_of_the_robot_dynamics_and_policy():
 @pytest.mark.parametrize("backbone", ALL)
 def test_desired_flow_dynamics_and_matching_error(backbone):
     """Executed and desired fields, and the matching residual ‖[(J − R)∇H]_p − v‖ from dense J, R and a finite-difference ∇H."""
-    robots_policy = randomise(lemurs.create_policy(backbone, "fixed_swapping", robots=4), 4).double()
-    desired_policy = lemurs.create_policy(backbone, "fixed_swapping", robots=4, dynamics="desired").double()
+    robots_policy = randomise(paper_policy(backbone, "fixed_swapping", robots=4), 4).double()
+    desired_policy = paper_policy(backbone, "fixed_swapping", robots=4, dynamics="desired").double()
     desired_policy.load_state_dict(robots_policy.state_dict())
     state, goal = random_state(robots_policy.task, 2, 1)
     state, goal = state.double(), goal.double()
@@ -322,7 +314,7 @@ def test_desired_flow_dynamics_and_matching_error(backbone):
 
 def test_matching_error_hand_example():
     """A policy with zero weights has H = 0, so (J − R)∇H = 0 and the residual is ‖v‖: (3, 4) → 5, (0, 0) → 0."""
-    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=2)
+    policy = paper_policy("self_attention", "fixed_swapping", robots=2)
     with torch.no_grad():
         for parameter in policy.parameters():
             parameter.zero_()
@@ -334,7 +326,7 @@ def test_matching_error_hand_example():
 
 
 def test_energy_decreases_along_the_desired_flow():
-    policy = randomise(lemurs.create_policy("self_attention", "flocking", robots=6, dynamics="desired"), 9)
+    policy = randomise(paper_policy("self_attention", "flocking", robots=6, dynamics="desired"), 9)
     state, goal = random_state(policy.task, 2, 2)
     with torch.no_grad():
         trajectory = policy.rollout(state, goal, steps=40, step=1e-3, solver="rk4")
@@ -344,7 +336,7 @@ def test_energy_decreases_along_the_desired_flow():
 
 
 @pytest.mark.parametrize(
-    "backbone, task_name", [gradient_gap(backbone, task_name) for backbone in ALL for task_name in TASKS]
+    "backbone, task_name", [(backbone, task_name) for backbone in ALL for task_name in TASKS]
 )
 def test_energy_rate_along_the_desired_flow_is_minus_the_dissipation(backbone, task_name):
     """dH/dt along f = (J − R)∇H, as a central difference of H in time, equals −∇Hᵀ R ∇H ≤ 0 (float64).
@@ -353,7 +345,7 @@ def test_energy_rate_along_the_desired_flow_is_minus_the_dissipation(backbone, t
     difference (H(x + h f) − H(x − h f)) / 2h is the time derivative of H itself.
     """
     robots = 6
-    policy = randomise(lemurs.create_policy(backbone, task_name, robots=robots), seed=33).double()
+    policy = randomise(paper_policy(backbone, task_name, robots=robots), seed=33).double()
     state, goal = random_state(policy.task, batch=3, seed=33)
     state, goal = state.double(), goal.double()
     with torch.no_grad():
@@ -371,7 +363,7 @@ def test_energy_rate_along_the_desired_flow_is_minus_the_dissipation(backbone, t
 
 @pytest.mark.parametrize("solver", ["midpoint", "rk4", "dopri5"])
 def test_other_solvers_run(solver):
-    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, solver=solver)
+    policy = paper_policy("self_attention", "fixed_swapping", robots=4, solver=solver)
     state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))
     trajectory = policy.rollout(state, goal, steps=3)
     assert trajectory.shape == (4, 2, 4, 4) and torch.isfinite(trajectory).all()
@@ -380,8 +372,8 @@ def test_other_solvers_run(solver):
 
 def test_adjoint_gradients_match_backpropagation():
     torch.manual_seed(0)
-    direct = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, solver="rk4")
-    adjoint = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, solver="rk4", adjoint=True)
+    direct = paper_policy("self_attention", "fixed_swapping", robots=4, solver="rk4")
+    adjoint = paper_policy("self_attention", "fixed_swapping", robots=4, solver="rk4", adjoint=True)
     adjoint.load_state_dict(direct.state_dict())
     state, goal = direct.task.sample_initial(3, torch.Generator().manual_seed(1))
     gradients = []
@@ -395,7 +387,7 @@ def test_adjoint_gradients_match_backpropagation():
 
 
 def test_no_grad_and_inference_mode():
-    policy = lemurs.create_policy("self_attention", "time_varying_swapping", robots=4)
+    policy = paper_policy("self_attention", "time_varying_swapping", robots=4)
     state, goal = policy.task.sample_initial(2)
     with torch.no_grad():
         trajectory = policy.rollout(state, goal, steps=3)
@@ -406,22 +398,22 @@ def test_no_grad_and_inference_mode():
 
 def test_bad_options_are_clear_errors():
     with pytest.raises(KeyError, match="valid backbones: .*self_attention"):
-        lemurs.create_policy("transformerz", "fixed_swapping")
+        paper_policy("transformerz", "fixed_swapping")
     with pytest.raises(KeyError, match="valid tasks: .*flocking"):
-        lemurs.create_policy("self_attention", "swap")
+        paper_policy("self_attention", "swap")
     with pytest.raises(ValueError, match="valid choices: gyrator, general"):
-        lemurs.create_policy("self_attention", "fixed_swapping", j_form="full")
+        paper_policy("self_attention", "fixed_swapping", j_form="full")
     with pytest.raises(ValueError, match="valid choices: euler"):
-        lemurs.create_policy("self_attention", "fixed_swapping", solver="heun3")
+        paper_policy("self_attention", "fixed_swapping", solver="heun3")
     with pytest.raises(ValueError, match="valid choices: robots, desired"):
-        lemurs.create_policy("self_attention", "fixed_swapping", dynamics="open")
-    policy = lemurs.create_policy("self_attention", "fixed_swapping")
+        paper_policy("self_attention", "fixed_swapping", dynamics="open")
+    policy = paper_policy("self_attention", "fixed_swapping")
     with pytest.raises(ValueError, match=r"\[batch, robots, 4\]"):
         policy.control(torch.zeros(2, 4, 3), torch.zeros(2, 4, 3))
 
 
 def test_config_rebuilds_the_policy():
-    policy = lemurs.create_policy("self_attention", "flocking", robots=6, j_form="general", hops=2)
+    policy = paper_policy("self_attention", "flocking", robots=6, j_form="general", hops=2)
     rebuilt = lemurs.create_policy(**policy.config)
     rebuilt.load_state_dict(policy.state_dict())
     state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))

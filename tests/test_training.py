@@ -310,8 +310,8 @@ def test_an_existing_run_directory_is_never_overwritten(trained) -> None:
 def _nan_after(monkeypatch: pytest.MonkeyPatch, step: int) -> None:
     original = LemursModule.compute_loss
 
-    def compute_loss(self, batch):
-        loss, prediction = original(self, batch)
+    def compute_loss(self, batch, training=False):
+        loss, prediction = original(self, batch, training)
         if self.training and self.global_step >= step:
             loss = loss * float("nan")
         return loss, prediction

@@ -1,0 +1,215 @@
+"""Training and evaluation aimed at the closed loop: what the robots execute (ṗ = v, v̇ = u).
+
+References are written here: plain Euler loops of the robots' dynamics with ``policy.control``,
+one hand-written Euler step of the expert, and hand-worked loss weights.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+
+import lemurs
+from lemurs.checkpoints import load_policy, read_checkpoint, save_policy
+from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
+from lemurs.data import DemonstrationDataModule
+from lemurs.evaluate import evaluate
+from lemurs.training import ConfigError, LemursModule, fit, window_loss
+
+BASE = Path(__file__).resolve().parents[1] / "configs" / "base.yaml"
+QUICKSTART = Path(__file__).resolve().parents[1] / "configs" / "quickstart.yaml"
+
+
+def randomise(policy, seed: int, scale: float = 0.3):
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for parameter in policy.parameters():
+            parameter.copy_(scale * (2 * torch.rand(parameter.shape, generator=generator) - 1))
+    return policy
+
+
+def euler_loop(step: float, steps: int, state, field):
+    """``x_{k+1} = x_k + T · field(x_k)``, written out."""
+    for _ in range(steps):
+        state = state + step * field(state)
+    return state
+
+
+def final_distance(state, goal) -> float:
+    return float(((state[..., :2] - goal[..., :2]) ** 2).sum(-1).sqrt().mean())
+
+
+def test_evaluation_of_a_desired_mode_checkpoint_reports_what_the_robots_execute(tmp_path):
+    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", structure="paper", dynamics="desired"), 1)
+    checkpoint = save_policy(policy, tmp_path / "desired.ckpt")
+    steps = 30
+    report = evaluate(checkpoint, robots=[4], trials=3, horizon=steps * policy.task.step, write=False, progress=False)
+    state, goal = policy.task.sample_evaluation_initial(3, torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        executed = euler_loop(
+            policy.task.step, steps, state, lambda x: torch.cat([x[..., 2:], policy.control(x, goal)], dim=-1)
+        )
+        desired = euler_loop(policy.task.step, steps, state, lambda x: policy.evaluate(x, goal).flow)
+    record = report["team_sizes"][0]
+    assert report["settings"]["dynamics"] == "robots" and report["settings"]["trained_dynamics"] == "desired"
+    assert record["metrics"]["final_distance_learned"]["mean"] == pytest.approx(final_distance(executed, goal), rel=1e-5)
+    assert record["desired_flow"]["final_distance"]["mean"] == pytest.approx(final_distance(desired, goal), rel=1e-5)
+    assert abs(final_distance(executed, goal) - final_distance(desired, goal)) > 1e-3  # the two differ here
+
+
+def test_closed_loop_distance_is_the_executed_rollouts_final_distance():
+    policy = randomise(lemurs.create_policy("self_attention", "time_varying_swapping"), 2)
+    distance = closed_loop_distance(policy, robots=6, trials=2, seed=5, steps=20)
+    task = policy.task_for(6)
+    state, goal = task.sample_evaluation_initial(2, torch.Generator().manual_seed(5))
+    with torch.no_grad():
+        final = euler_loop(task.step, 20, state, lambda x: torch.cat([x[..., 2:], policy.control(x, goal)], dim=-1))
+    expected = ((final[..., :2] - goal[..., :2]) ** 2).sum(-1).sqrt().mean(-1)
+    assert torch.allclose(distance, expected, rtol=1e-5)
+
+
+def test_relabelled_windows_start_at_visited_states_and_follow_the_expert():
+    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping"), 3)
+    relabelling = ExpertRelabelling([4], trials=3, windows=7, window=4, capacity=10, seed=0)
+    relabelling.refresh(policy)
+    batch = relabelling.batch(4, 5)
+    assert batch["trajectory"].shape == (4, 5, 4, 4) and batch["goal"].shape == (5, 4, 4)
+    task = policy.task
+    first = batch["trajectory"][0]
+    control = task.expert_control(first, batch["goal"])
+    by_hand = first + task.step * torch.cat([first[..., 2:], control], dim=-1)
+    assert torch.allclose(batch["trajectory"][1], by_hand, atol=1e-6)
+    # the starts are states of the policy's own rollouts from fresh starts, not demonstrations:
+    # a second refresh adds more and the buffer keeps the newest `capacity`
+    relabelling.refresh(policy)
+    assert relabelling.buffers[4]["goal"].shape[0] == 10
+
+
+def test_training_loss_weighs_other_team_sizes_per_robot():
+    module = LemursModule(robots=4)
+    generator = torch.Generator().manual_seed(0)
+    main = {"trajectory": torch.randn(3, 2, 4, 4, generator=generator), "goal": torch.randn(2, 4, 4, generator=generator)}
+    other = {"trajectory": torch.randn(3, 1, 8, 4, generator=generator), "goal": torch.randn(1, 8, 4, generator=generator)}
+    loss, _ = module.compute_loss({**main, "extra": [other]}, training=True)
+    main_loss, _ = window_loss(module.policy, main["trajectory"], main["goal"])
+    other_loss, _ = window_loss(module.policy, other["trajectory"], other["goal"])
+    assert loss.item() == pytest.approx((main_loss.item() + other_loss.item() * 4 / 8) / 2, rel=1e-6)
+    plain, _ = module.compute_loss({**main, "extra": [other]})  # validation: the training size only
+    assert plain.item() == pytest.approx(main_loss.item(), rel=1e-6)
+
+
+def test_window_curriculum_cuts_windows_in_stages():
+    module = LemursModule(window_curriculum=[2, 3, 5])
+    seen = []
+    for step in (0, 3, 4, 7, 9):
+        module._trainer = SimpleNamespace(max_steps=10, global_step=step)
+        seen.append(module.current_window())
+    assert seen == [2, 2, 3, 5, 5]
+    with pytest.raises(ValueError, match="window_curriculum lengths must be ≥ 2"):
+        LemursModule(window_curriculum=[1, 5])
+
+
+def test_mixed_team_sizes_in_the_training_batches(tmp_path):
+    module = DemonstrationDataModule(
+        robots=4, trajectories=3, samples=12, batch_size=8, eval_windows=4, mixed_robots=[8, 4], cache_dir=str(tmp_path)
+    )
+    module.setup()
+    batch = next(iter(module.train_windows(seed=0)))
+    assert batch["goal"].shape == (8, 4, 4)
+    assert [extra["goal"].shape for extra in batch["extra"]] == [(4, 8, 4)]  # 8 · 4 / 8 windows of 8 robots
+    dataset = module.mixed_datasets[8]
+    assert any(torch.equal(batch["extra"][0]["goal"][0], goal) for goal in dataset.train_goal)
+    with pytest.raises(ValueError, match="robots must be even"):
+        DemonstrationDataModule(robots=4, mixed_robots=[5], cache_dir=str(tmp_path))
+
+
+def tiny(tmp_path: Path, *extra: str, steps: int = 4) -> list[str]:
+    return [
+        "--config", str(BASE),
+        "--run_root", str(tmp_path / "runs"),
+        "--wandb_mode", "disabled",
+        "--data.cache_dir", str(tmp_path / "data"),
+        "--data.trajectories", "4",
+        "--data.samples", "20",
+        "--data.batch_size", "8",
+        "--data.eval_windows", "8",
+        "--trainer.max_steps", str(steps),
+        "--trainer.val_check_interval", "2",
+        "--trainer.enable_progress_bar", "false",
+        "--trainer.enable_model_summary", "false",
+        *extra,
+    ]  # fmt: skip
+
+
+def test_best_checkpoint_is_chosen_by_the_closed_loop(tmp_path):
+    summary = fit(tiny(tmp_path, "--model.closed_loop_robots", "[4, 6]", "--model.closed_loop_trials", "2"))
+    run_dir = Path(summary["run_dir"])
+    import csv
+
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    distances = [float(row["val_final_distance"]) for row in rows if row.get("val_final_distance")]
+    per_size = [
+        (float(row["val_final_distance_n4"]) + float(row["val_final_distance_n6"])) / 2
+        for row in rows
+        if row.get("val_final_distance")
+    ]
+    losses = [float(row["val_loss"]) for row in rows if row.get("val_loss")]
+    assert len(distances) == 2 and distances == pytest.approx(per_size, rel=1e-6)
+    assert summary["best_by"] == "val_final_distance" and summary["best_score"] == pytest.approx(min(distances))
+    assert summary["best_val_loss"] == pytest.approx(min(losses))
+    stored = json.loads((run_dir / "summary.json").read_text())
+    assert stored["best_score"] == pytest.approx(min(distances))
+    best = read_checkpoint(run_dir / "checkpoints" / "best.ckpt")
+    chosen = best["callbacks"]
+    assert any("val_final_distance" in str(key) for key in chosen)
+
+
+def test_closed_loop_choice_needs_the_closed_loop_validation(tmp_path):
+    with pytest.raises(ConfigError, match="--best_by closed_loop needs the closed-loop validation"):
+        fit(tiny(tmp_path, "--model.closed_loop_robots", "[]"))
+    summary = fit(tiny(tmp_path, "--model.closed_loop_robots", "[]", "--best_by", "val_loss", steps=2))
+    assert summary["best_by"] == "val_loss" and summary["best_score"] == pytest.approx(summary["best_val_loss"])
+
+
+def test_mixed_sizes_need_an_any_size_backbone(tmp_path):
+    with pytest.raises(ConfigError, match=r"data.mixed_robots \[8\] needs a backbone that works at any team size"):
+        fit(tiny(tmp_path, "--model.backbone", "mlp", "--data.mixed_robots", "[8]"))
+
+
+def test_checkpoints_from_before_the_matched_head_load_the_paper_head(tmp_path):
+    policy = randomise(lemurs.create_policy("self_attention", "fixed_swapping", structure="paper"), 4)
+    path = save_policy(policy, tmp_path / "old.ckpt")
+    payload = torch.load(path, weights_only=False)
+    for key in ("structure", "anchor"):
+        payload["hyper_parameters"]["policy_config"].pop(key)
+    torch.save(payload, path)
+    loaded = load_policy(path)
+    state, goal = policy.task.sample_initial(2, torch.Generator().manual_seed(0))
+    assert loaded.structure == "paper"
+    assert torch.equal(loaded.control(state, goal), policy.control(state, goal))
+
+
+def test_a_short_default_training_run_brings_the_robots_near_their_goals(tmp_path):
+    """The default recipe (configs/quickstart.yaml), cut to a CI-sized run, ends near the goals at
+    n = 4 on fixed swapping: a regression of closed-loop quality fails here."""
+    summary = fit(
+        [
+            "--config", str(QUICKSTART),
+            "--run_root", str(tmp_path / "runs"),
+            "--wandb_mode", "disabled",
+            "--data.cache_dir", str(tmp_path / "data"),
+            "--data.trajectories", "100",
+            "--trainer.max_steps", "150",
+            "--trainer.val_check_interval", "50",
+            "--trainer.enable_progress_bar", "false",
+            "--trainer.enable_model_summary", "false",
+        ]  # fmt: skip
+    )
+    report = evaluate(Path(summary["run_dir"]) / "checkpoints" / "best.ckpt", robots=[4], trials=10, write=False, progress=False)
+    metrics = report["team_sizes"][0]["metrics"]
+    assert metrics["diverged"]["mean"] == 0
+    assert metrics["final_distance_learned"]["mean"] <= 0.5, metrics["final_distance_learned"]
