@@ -35,14 +35,9 @@ from torch import Tensor, nn
 from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
-from lemurs.neighbourhood import (
-    energy_tokens,
-    expand_hops,
-    padded_neighbourhoods,
-    positions_only,
-    range_cutoff,
-    relative_from_members,
-)
+from lemurs.energy import EnergyTokens, matched_energy_tokens, paper_energy_tokens
+from lemurs.neighbourhood import expand_hops, padded_neighbourhoods, relative_from_members
+from lemurs.operators import laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
 
 J_FORMS = ("gyrator", "general")
@@ -61,31 +56,6 @@ VELOCITY = 2  # the velocity block of the matched structure
 #: The matched R encodes a 2×8 factor B_ij per token, Z_ij = B_ij B_ijᵀ (2×2), so R keeps the
 #: paper's 16 encodings per token (and every backbone its parameter count).
 MATCHED_R_FACTOR = (VELOCITY, R_WIDTH // VELOCITY)
-
-
-@dataclass
-class EnergyTokens:
-    """What ``H = Σ_e H^(e)`` is computed from, per ego.
-
-    ``H^(e) = Σ_s w_s [Σ_f M_{e,s,f} q_{s,f}² + potential_s Σ_k P_{e,s,k}] + kinetic_e``
-    with ``M = h_1..6²``, ``P = h_7..25²`` the squared encodings of the H backbone run on
-    ``tokens`` and ``w`` the slot weights (the mask; matched on a distance-based graph: the
-    neighbour slots faded out towards the range, :func:`~lemurs.neighbourhood.range_cutoff`).
-
-    Shapes:
-        tokens: the H backbone's input, features ``[N, S, 6]``
-        quadratic: ``[N, S, 6]`` the features ``q`` of the quadratic form (the tokens
-            themselves, or their deviation from the goal layout when anchored)
-        potential: ``[N, S]`` bool, slots whose 19 potential encodings count
-        kinetic: ``[N]``, ``½‖v_e‖²`` (matched) or zero (paper)
-        weight: ``[N, S]`` the slot weights ``w`` (zero on padding)
-    """
-
-    tokens: TokenSet
-    quadratic: Tensor
-    potential: Tensor
-    kinetic: Tensor
-    weight: Tensor
 
 
 @dataclass
@@ -262,7 +232,8 @@ class PortHamiltonianPolicy(nn.Module):
             neighbour = mask.clone()
             neighbour[:, 0] = False
             squared = offset.pow(2).sum(-1)
-            distance = torch.where(neighbour, squared, torch.ones_like(squared)).sqrt()
+            apart = neighbour & (squared > 0)  # coincident robots: the weight's slope is left at 0
+            distance = torch.where(apart, squared, torch.ones_like(squared)).sqrt() * apart.to(squared.dtype)
             weight = torch.where(neighbour, task.edge_weight(distance).to(weight.dtype), weight)
         return self.tokens_of_members(member_state, flat_goal[member], mask, member, weight, state.shape[0], state.shape[1])
 
@@ -280,33 +251,9 @@ class PortHamiltonianPolicy(nn.Module):
         relative = relative_from_members(member_state, member_goal, mask)
         rj = TokenSet(relative, mask, member, weight, batch, robots)
         if not self.matched:
-            features = energy_tokens(relative, mask, self.norm_offset)
-            zero = features.new_zeros(features.shape[0])
-            return rj, EnergyTokens(rj.with_features(features), features, mask, zero, mask.to(features.dtype))
-        is_self = torch.zeros_like(mask)
-        is_self[:, 0] = True
-        anchored = mask if self.task.goal_layout else is_self
-        if self.anchor == "none":
-            anchored = torch.zeros_like(mask)
-        if self.anchor == "goal_offset":
-            offset = positions_only(member_state - member_goal) * mask.unsqueeze(-1).to(relative.dtype)
-            pair = energy_tokens(positions_only(relative), mask, self.norm_offset)
-            features = torch.where(anchored[..., None], torch.cat([offset, pair[..., STATE:]], dim=-1), pair)
-            quadratic = torch.where(anchored[..., None], torch.cat([offset, torch.zeros_like(pair[..., STATE:])], -1), pair)
-        else:
-            features = energy_tokens(positions_only(relative), mask, self.norm_offset)
-            quadratic = features
-            if self.anchor == "deviation":
-                at_goal = relative_from_members(member_goal, member_goal, mask)
-                goal_features = energy_tokens(positions_only(at_goal), mask, self.norm_offset)
-                quadratic = torch.where(anchored[..., None], features - goal_features, features)
-        kinetic = 0.5 * member_state[:, 0, VELOCITY:].pow(2).sum(-1)
-        weight = mask.to(features.dtype)
-        radius = self.task.communication_range
-        if radius is not None:  # fade the pair terms out before the range: H continuous as edges change
-            distance = (relative[..., :VELOCITY].pow(2).sum(-1) + self.norm_offset).sqrt()
-            weight = torch.where(is_self, weight, weight * range_cutoff(distance, radius))
-        return rj, EnergyTokens(rj.with_features(features), quadratic, mask & ~anchored, kinetic, weight)
+            return rj, paper_energy_tokens(rj, self.norm_offset)
+        anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
+        return rj, matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset)
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:
         if state.dim() != 3 or state.shape[-1] != STATE:
@@ -352,8 +299,8 @@ class PortHamiltonianPolicy(nn.Module):
         """
         factor = self.dissipation_factor(encoding)
         if not self.matched:
-            return _laplacian_apply(factor, tokens, gradient)
-        velocity = _laplacian_apply(factor, tokens, gradient[:, VELOCITY:])
+            return laplacian_apply(factor, tokens, gradient)
+        velocity = laplacian_apply(factor, tokens, gradient[:, VELOCITY:])
         return torch.cat([torch.zeros_like(velocity), velocity], dim=-1)
 
     def apply_interconnection(self, encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:
@@ -367,13 +314,13 @@ class PortHamiltonianPolicy(nn.Module):
             if self.j_form == "gyrator":
                 z = encoding[:, 0, :1]
                 return z * torch.cat([gradient[:, 2:], -gradient[:, :2]], dim=-1)
-            return _skew_apply(self.interconnection_block(encoding), tokens, gradient)
+            return skew_apply(self.interconnection_block(encoding), tokens, gradient)
         position, velocity = gradient[:, :VELOCITY], gradient[:, VELOCITY:]
         if self.j_form == "gyrator":
             z = encoding[:, 0, :1]
             coupled = z * torch.stack([velocity[:, 1], -velocity[:, 0]], dim=-1)
         else:
-            coupled = _skew_apply(self.interconnection_block(encoding), tokens, velocity)
+            coupled = skew_apply(self.interconnection_block(encoding), tokens, velocity)
         return torch.cat([velocity, coupled - position], dim=-1)
 
     # -- evaluation --------------------------------------------------------------------
@@ -493,41 +440,6 @@ class PortHamiltonianPolicy(nn.Module):
     def forward(self, state: Tensor, goal: Tensor) -> Tensor:
         """Same as :meth:`control`."""
         return self.control(state, goal)
-
-
-def _laplacian_apply(factor: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
-    """``L g`` for the block graph-Laplacian with edge weights ``Z = B Bᵀ`` (PSD).
-
-    Each (ego e, member m) pair adds ``d = Z_em (g_e − g_m)`` to row e and ``−d`` to row m;
-    the self slot adds ``Z_ee g_e``.
-
-    Shapes:
-        factor: ``[N, S, D, W]`` (``B`` per token); vector: ``[N, D]``; output ``[N, D]``
-    """
-    dim = vector.shape[-1]
-    factor = factor * tokens.mask[..., None, None].to(factor.dtype)
-    difference = vector.unsqueeze(1) - vector[tokens.member]
-    is_self = torch.arange(tokens.num_slots, device=vector.device) == 0
-    direction = torch.where(is_self[None, :, None], vector.unsqueeze(1), difference)
-    # Z v = B (Bᵀ v), per token, as broadcast products (tiny matrices: faster than bmm)
-    projected = (factor * direction.unsqueeze(-1)).sum(-2)  # Bᵀ v
-    z_times = (factor * projected.unsqueeze(-2)).sum(-1)
-    result = z_times.sum(1)
-    return result.index_add(0, tokens.member[:, 1:].reshape(-1), -z_times[:, 1:].reshape(-1, dim))
-
-
-def _skew_apply(block: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
-    """``J g`` for ``[J]_ij = Z_ij − Z_jiᵀ`` (skew): each (ego e, member m) pair adds
-    ``Z_em g_m`` to row e and ``−Z_emᵀ g_e`` to row m.
-
-    Shapes:
-        block: ``[N, S, D, D]``; vector: ``[N, D]``; output ``[N, D]``
-    """
-    dim = vector.shape[-1]
-    block = block * tokens.mask[..., None, None].to(block.dtype)
-    forward = (block * vector[tokens.member].unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
-    backward = (block * vector[:, None, :, None]).sum(-2)  # Z_esᵀ g_e
-    return forward.index_add(0, tokens.member.reshape(-1), -backward.reshape(-1, dim))
 
 
 class ClosedLoop(nn.Module):

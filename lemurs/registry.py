@@ -47,6 +47,11 @@ class Registry(Generic[T]):
         self._display: dict[str, str] = {}
         self._entry_points_loaded = entry_point_group is None
 
+    @property
+    def plural(self) -> str:
+        """``kind`` in the plural, for messages ("backbones", "losses")."""
+        return self.kind + ("es" if self.kind.endswith("s") else "s")
+
     # -- registration -------------------------------------------------------------
     def register(
         self, name: str | None = None, *, aliases: tuple[str, ...] | list[str] = ()
@@ -112,7 +117,7 @@ class Registry(Generic[T]):
         key = self._aliases.get(key, key)
         if key not in self._factories:
             raise UnknownNameError(
-                f"unknown {self.kind} {name!r}; valid {self.kind}s: {', '.join(self.names())}"
+                f"unknown {self.kind} {name!r}; valid {self.plural}: {', '.join(self.names())}"
             )
         return key
 

@@ -73,6 +73,7 @@ from torch import Tensor
 from lemurs.backbones import BACKBONES
 from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
 from lemurs.head import PortHamiltonianPolicy, create_policy
+from lemurs.losses import LOSSES, window_loss
 from lemurs.loggers import (
     RunCSVLogger,
     create_wandb_logger,
@@ -155,28 +156,6 @@ class ConfigError(ValueError):
 # ---------------------------------------------------------------------------------------
 
 
-def window_loss(policy: PortHamiltonianPolicy, trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
-    """The demonstration loss of spec §4 on a batch of windows.
-
-    Each window is rolled out from its first (demonstrated) sample for ``window − 1`` steps of
-    the task's step T with the policy's solver (Euler by default), backpropagating through the
-    solver; the loss is the squared state error summed over robots and the 4 coordinates and
-    averaged over the windows and the samples ``1 … window − 1``:
-    ``L = 1/(B (w − 1)) Σ_b Σ_{r=1}^{w−1} ‖x_b(rT) − x̄_b(rT)‖²``.
-
-    Shapes:
-        trajectory: ``[window, batch, robots, 4]`` (time first); goal: ``[batch, robots, 4]``
-        returns: the loss ``[]`` and the rollout ``[window, batch, robots, 4]``
-    """
-    if trajectory.dim() != 4 or trajectory.shape[-1] != 4:
-        raise ValueError(f"trajectory must be [window, batch, robots, 4], got {list(trajectory.shape)}")
-    if trajectory.shape[0] < 2:
-        raise ValueError(f"a window needs at least 2 samples to define a loss, got {trajectory.shape[0]}")
-    prediction = policy.rollout(trajectory[0], goal, trajectory.shape[0] - 1)
-    error = (prediction[1:] - trajectory[1:]).pow(2).sum(dim=(-1, -2))  # [window - 1, batch]
-    return error.mean(), prediction
-
-
 # ---------------------------------------------------------------------------------------
 # The LightningModule
 # ---------------------------------------------------------------------------------------
@@ -198,6 +177,7 @@ class LemursModule(pl.LightningModule):
         solver: torchdiffeq method of the rollout (``"euler"`` in the paper).
         adjoint: gradients by the adjoint method instead of through the solver.
         lr: Adam's learning rate (paper: 1e-3).
+        loss: registered loss (:mod:`lemurs.losses`): ``window`` (the paper's) or ``goal_relative``.
         closed_loop_robots: team sizes of the closed-loop validation: at every validation the
             policy runs ``closed_loop_trials`` seeded 10 s rollouts under what the robots
             execute at each size, logged as ``val_final_distance_n{n}`` and, averaged over the
@@ -239,6 +219,7 @@ class LemursModule(pl.LightningModule):
         solver: Literal["euler", "midpoint", "rk4", "dopri5"] = "euler",
         adjoint: bool = False,
         lr: PositiveFloat = 1e-3,
+        loss: str = "window",
         closed_loop_robots: Optional[list[PositiveInt]] = None,
         closed_loop_trials: PositiveInt = 10,
         relabel_every: int = 0,
@@ -270,6 +251,8 @@ class LemursModule(pl.LightningModule):
         )
         self.hparams["policy_config"] = self.policy.config
         self.lr = float(lr)
+        self.loss_name = LOSSES.resolve(loss)
+        self.loss_function = LOSSES.get(self.loss_name)
         self.closed_loop_robots = [int(robots)] if closed_loop_robots is None else [int(n) for n in closed_loop_robots]
         self.closed_loop_trials = int(closed_loop_trials)
         if relabel_every < 0:
@@ -299,26 +282,27 @@ class LemursModule(pl.LightningModule):
         return self.window_curriculum[stage]
 
     def compute_loss(self, batch: Mapping[str, Tensor], training: bool = False) -> tuple[Tensor, Tensor]:
-        """:func:`window_loss` of a batch dict.
+        """The loss of a batch dict: ``model.loss`` in training, :func:`window_loss` otherwise
+        (so ``val_loss`` compares runs whatever loss they trained with).
 
         In training, batches of other team sizes (``batch["extra"]``, ``data.mixed_robots``)
-        and relabelled windows add their window losses weighted by ``n / n_b`` (per robot,
-        scaled to the training size), averaged over the parts; the curriculum cuts the windows.
+        and relabelled windows add their losses weighted by ``n / n_b`` (per robot, scaled to
+        the training size), averaged over the parts; the curriculum cuts the windows.
 
         Shapes:
             returns the loss ``[]`` and the rollout ``[window, batch, robots, 4]`` (training size)
         """
-        window = self.current_window() if training else None
-        loss, prediction = window_loss(self.policy, batch["trajectory"][:window], batch["goal"])
         if not training:
-            return loss, prediction
+            return window_loss(self.policy, batch["trajectory"], batch["goal"])
+        window = self.current_window()
+        loss, prediction = self.loss_function(self.policy, batch["trajectory"][:window], batch["goal"])
         robots = int(batch["goal"].shape[1])
         parts = [loss]
         extra = list(batch.get("extra") or [])
         if self.relabelling is not None:
             extra += [b for n in self.relabelling.robots if (b := self.relabelling.batch(n, self.relabel_batch)) is not None]
         for other in extra:
-            other_loss, other_prediction = window_loss(self.policy, other["trajectory"][:window], other["goal"])
+            other_loss, other_prediction = self.loss_function(self.policy, other["trajectory"][:window], other["goal"])
             self._check_finite(other_loss, other_prediction, "training")
             parts.append(other_loss * robots / int(other["goal"].shape[1]))
         return torch.stack(parts).mean(), prediction

@@ -1,0 +1,48 @@
+"""The pairwise operators that apply R and J without forming them (cost O(edges), spec §3).
+
+Both work per (ego, member) token of a :class:`~lemurs.backbones.base.TokenSet` and scatter
+into the rows of the robots involved; :meth:`lemurs.head.PortHamiltonianPolicy.dense_operators`
+applies them to basis vectors to build the matrices for checks.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+from lemurs.backbones.base import TokenSet
+
+
+def laplacian_apply(factor: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
+    """``L g`` for the block graph-Laplacian with edge weights ``Z = B Bᵀ`` (PSD).
+
+    Each (ego e, member m) pair adds ``d = Z_em (g_e − g_m)`` to row e and ``−d`` to row m;
+    the self slot adds ``Z_ee g_e``.
+
+    Shapes:
+        factor: ``[N, S, D, W]`` (``B`` per token); vector: ``[N, D]``; output ``[N, D]``
+    """
+    dim = vector.shape[-1]
+    factor = factor * tokens.mask[..., None, None].to(factor.dtype)
+    difference = vector.unsqueeze(1) - vector[tokens.member]
+    is_self = torch.arange(tokens.num_slots, device=vector.device) == 0
+    direction = torch.where(is_self[None, :, None], vector.unsqueeze(1), difference)
+    # Z v = B (Bᵀ v), per token, as broadcast products (tiny matrices: faster than bmm)
+    projected = (factor * direction.unsqueeze(-1)).sum(-2)  # Bᵀ v
+    z_times = (factor * projected.unsqueeze(-2)).sum(-1)
+    result = z_times.sum(1)
+    return result.index_add(0, tokens.member[:, 1:].reshape(-1), -z_times[:, 1:].reshape(-1, dim))
+
+
+def skew_apply(block: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
+    """``J g`` for ``[J]_ij = Z_ij − Z_jiᵀ`` (skew): each (ego e, member m) pair adds
+    ``Z_em g_m`` to row e and ``−Z_emᵀ g_e`` to row m.
+
+    Shapes:
+        block: ``[N, S, D, D]``; vector: ``[N, D]``; output ``[N, D]``
+    """
+    dim = vector.shape[-1]
+    block = block * tokens.mask[..., None, None].to(block.dtype)
+    forward = (block * vector[tokens.member].unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
+    backward = (block * vector[:, None, :, None]).sum(-2)  # Z_esᵀ g_e
+    return forward.index_add(0, tokens.member.reshape(-1), -backward.reshape(-1, dim))
