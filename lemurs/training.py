@@ -48,6 +48,7 @@ rank 0 writes logs, checkpoints and the summary.
 
 from __future__ import annotations
 
+import difflib
 import inspect
 import json
 import math
@@ -71,6 +72,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch import Tensor
 
 from lemurs.backbones import BACKBONES
+from lemurs.fit_help import LemursArgumentParser, explain_parse_error, parser_options
 from lemurs.head import PortHamiltonianPolicy, create_policy
 from lemurs.loggers import (
     RunCSVLogger,
@@ -85,6 +87,7 @@ from lemurs.tasks import TASKS
 
 __all__ = [
     "ConfigError",
+    "RunAlreadyFinished",
     "LemursCLI",
     "LemursModule",
     "RunRecorder",
@@ -140,6 +143,22 @@ class TrainingDiverged(RuntimeError):
 
 class ConfigError(ValueError):
     """A configuration rejected before any data generation or training starts."""
+
+
+class RunAlreadyFinished(Exception):
+    """``--ckpt_path last`` on a run that already reached ``max_steps``: nothing is changed.
+
+    Attributes:
+        summary: the run's ``summary.json`` as it was.
+    """
+
+    def __init__(self, run_dir: Path, step: int, max_steps: int) -> None:
+        self.run_dir = run_dir
+        self.summary = json.loads((run_dir / SUMMARY_FILE).read_text())
+        super().__init__(
+            f"run {run_dir} already reached max_steps ({step} of {max_steps}); nothing changed "
+            f"(raise --trainer.max_steps to train it further)"
+        )
 
 
 # ---------------------------------------------------------------------------------------
@@ -539,8 +558,10 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
         if base.is_dir():
             warnings.warn(f"--ckpt_path last: {last} does not exist; restarting {base} from step 0", stacklevel=2)
             return RunDirectory(base, None, 0, True, _free_config_name(base))
-        warnings.warn(f"--ckpt_path last: {base} does not exist; starting a new run there", stacklevel=2)
-        return RunDirectory(claim_run_directory(run_root, run_name))
+        raise ConfigError(
+            f"--ckpt_path last: there is no run {run_name!r} in {str(run_root)!r} to resume; "
+            f"{_existing_runs(run_root, run_name)} (leave out --ckpt_path to start a new run)"
+        )
     if ckpt_path is not None:
         if ckpt_path in {"best", "hpc", "registry"}:
             raise ConfigError(f"lemurs fit: --ckpt_path {ckpt_path!r} is not supported; give 'last' or a checkpoint file")
@@ -552,6 +573,25 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
             return RunDirectory(base, checkpoint, step, True, _free_config_name(base))
         return RunDirectory(claim_run_directory(run_root, run_name), checkpoint, step, False)
     return RunDirectory(claim_run_directory(run_root, run_name))
+
+
+def _existing_runs(run_root: str | os.PathLike, run_name: str) -> str:
+    """``existing runs: a, b (did you mean 'a'?)`` for an error message."""
+    root = Path(run_root)
+    names = sorted(p.name for p in root.iterdir() if p.is_dir() and (p / CHECKPOINT_DIR).is_dir()) if root.is_dir() else []
+    if not names:
+        return "it holds no runs"
+    close = difflib.get_close_matches(run_name, names, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return f"existing runs: {', '.join(names)}{hint}"
+
+
+def _refuse_finished_run(run: RunDirectory, max_steps: Any) -> None:
+    """Raise :class:`RunAlreadyFinished` when a resumed run with a summary is at ``max_steps``."""
+    if not run.resumed or run.checkpoint is None or not isinstance(max_steps, int) or max_steps <= 0:
+        return
+    if run.resume_step >= max_steps and (run.path / SUMMARY_FILE).is_file():
+        raise RunAlreadyFinished(run.path, run.resume_step, max_steps)
 
 
 def _run_directory_of(checkpoint: Path) -> Path | None:
@@ -610,6 +650,7 @@ class LemursCLI(LightningCLI):
             model_class=LemursModule,
             datamodule_class=datamodule_class or _default_datamodule_class(),
             save_config_callback=RunConfigCallback,
+            parser_class=LemursArgumentParser,
             trainer_defaults={"inference_mode": False},
             seed_everything_default=0,
             parser_kwargs={**no_exit, "fit": dict(no_exit), "validate": dict(no_exit), "test": dict(no_exit)},
@@ -652,6 +693,12 @@ class LemursCLI(LightningCLI):
     def _parse_ckpt_path(self) -> None:
         """Checkpoints are resolved against the run directory in :meth:`before_instantiate_classes`."""
 
+    def _set_seed(self) -> None:
+        """Seeding waits until the config is validated (no "Seed set" line before an error)."""
+        config = self.config[self.subcommand]
+        if config.get("seed_everything") is True:  # a random seed, chosen now: it names the run
+            config.seed_everything = int(torch.randint(0, 2**31 - 1, (1,)).item())
+
     # -- before anything is built ----------------------------------------------------------
     def before_instantiate_classes(self) -> None:
         subcommand = self.subcommand
@@ -661,6 +708,7 @@ class LemursCLI(LightningCLI):
         else:
             config = self._prepare_evaluation(subcommand, config)
         self.config[subcommand] = config
+        super()._set_seed()
 
     def _validate(self, config: Namespace) -> None:
         """Registry names, the Trainer's autograd and a dry run of the policy, before any data."""
@@ -755,6 +803,7 @@ class LemursCLI(LightningCLI):
                 run = RunDirectory(base, None if ckpt is None else Path(ckpt).expanduser().resolve())
         else:
             run = resolve_fit_run(config.run_root, run_name, ckpt)
+            _refuse_finished_run(run, config.trainer.get("max_steps"))
         if run.checkpoint is not None and run.checkpoint != applied:
             config = self._apply_checkpoint_config(config, run.checkpoint)
             self._validate(config)
@@ -981,6 +1030,8 @@ class LemursCLI(LightningCLI):
             "error": self._error_message(error) or ("interrupted" if trainer.interrupted else None),
             "run_dir": str(run.path.resolve()),
         }
+        if run.resumed:
+            summary = _keep_recorded(summary, run.path / SUMMARY_FILE)
         _write_json(run.path / SUMMARY_FILE, summary)
         return summary
 
@@ -1007,6 +1058,22 @@ class LemursCLI(LightningCLI):
         }
         _write_json(run.path / RESULTS_FILE, summary)
         return summary
+
+
+def _keep_recorded(summary: dict[str, Any], previous_path: Path) -> dict[str, Any]:
+    """A resumed run's summary never loses what the earlier one recorded (lowest best, last final)."""
+    try:
+        previous = json.loads(previous_path.read_text())
+    except (OSError, ValueError):
+        return summary
+    bests = [v for v in (summary.get("best_val_loss"), previous.get("best_val_loss")) if isinstance(v, (int, float))]
+    merged = dict(summary, best_val_loss=min(bests) if bests else None)
+    for key in ("final_val_loss", "untrained_val_loss"):
+        if merged.get(key) is None:
+            merged[key] = previous.get(key)
+    if isinstance(previous.get("wall_time_s"), (int, float)):
+        merged["wall_time_s"] = max(merged["wall_time_s"], previous["wall_time_s"])
+    return merged
 
 
 def _write_json(path: Path, payload: Mapping[str, Any]) -> None:
@@ -1048,7 +1115,10 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
             warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
             LemursCLI.__init__(cli, args=arguments, datamodule_class=datamodule_class)
     except ArgumentError as error:
-        raise ConfigError(str(error)) from None
+        parser = getattr(cli, "parser", None)
+        subcommand = arguments[0] if isinstance(arguments, list) and arguments else None
+        options = parser_options(parser, subcommand) if parser is not None else []
+        raise ConfigError(explain_parse_error(str(error), options)) from None
     except Exception as error:
         return cli, error
     finally:
@@ -1087,6 +1157,8 @@ def fit(argv_or_config: Any, *, raise_on_failure: bool = True, datamodule_class:
         summary = fit(["--config", "configs/quickstart.yaml", "--trainer.max_steps", "100"])
     """
     cli, error = _start(_as_arguments(argv_or_config, "fit"), datamodule_class)
+    if isinstance(error, RunAlreadyFinished):
+        return error.summary
     if error is not None and (raise_on_failure or cli.summary is None):
         raise error
     assert cli.summary is not None
@@ -1100,10 +1172,12 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
     try:
         cli, error = _start(arguments, None)
     except ConfigError as config_error:
-        print(f"{prog}: error: {config_error}", file=sys.stderr)
-        print(f"{prog}: see '{prog} --help' for the options", file=sys.stderr)
+        print(f"{prog}: error: {config_error} (see '{prog} --help')", file=sys.stderr)
         return 2
     if error is None:
+        return 0
+    if isinstance(error, RunAlreadyFinished):
+        print(f"{prog}: {error}", file=sys.stderr)
         return 0
     if isinstance(error, ConfigError):
         print(f"{prog}: error: {error}", file=sys.stderr)
