@@ -29,8 +29,15 @@ Team sizes that cannot be evaluated are reported, not dropped: a fixed-size back
 paper's MLP, GNN, GNNSA) only runs at its own training n, which is added when it is not
 listed, and a task that rejects a size (odd n for swapping) is skipped with its own message.
 
+The checkpoint may be given as its run directory (``runs/quickstart`` means its
+``checkpoints/best.ckpt``). From the command line every requested team size is checked before
+any work: a size the policy cannot run is a one-line error (exit 2).
+
 Outputs in ``--out`` (default ``<run_dir>/evaluation/`` for a checkpoint in
-``<run_dir>/checkpoints/``, else ``evaluation/`` next to the checkpoint): ``evaluation.json``
+``<run_dir>/checkpoints/``, else ``evaluation/`` next to the checkpoint). A new evaluation never
+replaces an earlier one: the default folder is numbered (``evaluation-2``, … when taken), and an
+``--out`` folder that already holds an ``evaluation.json`` is refused unless ``--overwrite``.
+Files: ``evaluation.json``
 and ``evaluation.md``; with ``--plots`` ``trajectories-n{n}.png`` (expert and learned side
 by side, paper Fig. 2), ``energy.png`` and, for attention backbones, ``attention-n{n}.png``;
 with ``--gif`` ``rollout-n{n}.gif``. Only these names are written; checkpoints and other
@@ -61,6 +68,14 @@ import torch
 from torch import Tensor
 
 from lemurs.checkpoints import CheckpointError, read_checkpoint, load_policy
+from lemurs.evaluation_inputs import (
+    EvaluationError,
+    check_output_folder,
+    check_team_sizes,
+    claim_output_folder,
+    default_team_sizes,
+    resolve_checkpoint,
+)
 from lemurs.head import PortHamiltonianPolicy
 from lemurs.metrics import (
     DEFAULT_COLLISION_DISTANCE,
@@ -108,10 +123,6 @@ METRICS: dict[str, str] = {
     "matching_residual": "mean over robots and every 5th sample (and the last) of ‖[(J − R)∇H]_p − v‖, learned rollout [m/s]",
     "diverged": "1 if the learned rollout left the finite numbers, else 0 (such trials are left out of the other statistics)",
 }
-
-
-class EvaluationError(ValueError):
-    """Options that cannot be evaluated (task mismatch, bad trials or horizon, bad output folder)."""
 
 
 @dataclass
@@ -370,7 +381,7 @@ def _check_task(policy: PortHamiltonianPolicy, task: str | None, source: str | N
 
 def evaluate(
     checkpoint: str | os.PathLike | PortHamiltonianPolicy,
-    robots: Sequence[int] = DEFAULT_ROBOTS,
+    robots: Sequence[int] | None = DEFAULT_ROBOTS,
     trials: int = 10,
     horizon: float | None = None,
     seed: int = 0,
@@ -379,20 +390,22 @@ def evaluate(
     out: str | os.PathLike | None = None,
     plots: bool = False,
     gif: bool = False,
-    plot_robots: Sequence[int] = DEFAULT_PLOT_ROBOTS,
+    plot_robots: Sequence[int] | None = DEFAULT_PLOT_ROBOTS,
     collision_distance: float = DEFAULT_COLLISION_DISTANCE,
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
     goal_reference: str = "auto",
     energy_tolerance: float = DEFAULT_ENERGY_TOLERANCE,
     progress: bool = True,
     write: bool = True,
+    strict: bool = False,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Evaluate a checkpoint (or a policy) in closed loop over team sizes; see the module docstring.
 
     Args:
-        checkpoint: a checkpoint path (``lemurs fit`` or :func:`lemurs.checkpoints.save_policy`)
-            or a :class:`~lemurs.head.PortHamiltonianPolicy`.
-        robots: team sizes to evaluate.
+        checkpoint: a checkpoint path (``lemurs fit`` or :func:`lemurs.checkpoints.save_policy`),
+            a run directory (its ``checkpoints/best.ckpt``) or a :class:`~lemurs.head.PortHamiltonianPolicy`.
+        robots: team sizes to evaluate (``None``: the defaults, a fixed-size backbone's own size).
         trials: rollouts per team size (batched), from seeded evaluation starts.
         horizon: seconds to simulate (default the task's ``K·T`` = 10 s).
         seed: seed of the evaluation starts (the same for every team size).
@@ -405,6 +418,9 @@ def evaluate(
             (:mod:`lemurs.metrics`).
         progress: a tqdm progress bar on stderr.
         write: write ``evaluation.json``, ``evaluation.md`` and the pictures.
+        strict: refuse (``EvaluationError``) a team size the policy cannot run instead of
+            reporting it as skipped.
+        overwrite: write into ``out`` (or the default folder) even if it holds an evaluation.
 
     Returns:
         the report (the contents of ``evaluation.json``).
@@ -414,10 +430,15 @@ def evaluate(
         EvaluationError: task mismatch, bad option values, output folder that is a file.
     """
     began = time.perf_counter()
+    if isinstance(checkpoint, (str, os.PathLike)):
+        checkpoint = resolve_checkpoint(checkpoint)
     policy, source, metadata = _load(checkpoint)
     _check_task(policy, task, source)
-    sizes = _check_sizes(list(robots), "robots")
-    plot_sizes = _check_sizes(list(plot_robots), "plot_robots") if (plots or gif) else []
+    sizes = _check_sizes(default_team_sizes(policy, robots, DEFAULT_ROBOTS), "robots")
+    plot_sizes = _check_sizes(default_team_sizes(policy, plot_robots, DEFAULT_PLOT_ROBOTS), "plot_robots") if (plots or gif) else []
+    if strict:
+        check_team_sizes(policy, sizes, "--robots")
+        check_team_sizes(policy, plot_sizes, "--plot-robots")
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise EvaluationError(f"trials must be a positive integer, got {trials!r}")
     if goal_reference not in GOAL_REFERENCES:
@@ -436,8 +457,7 @@ def evaluate(
         if out is None and source is None:
             raise EvaluationError("out is required to write the report of a policy object (no checkpoint path to put it beside)")
         out_dir = Path(out) if out is not None else default_output_dir(source)
-        if out_dir.exists() and not out_dir.is_dir():
-            raise EvaluationError(f"output folder {str(out_dir)!r} exists and is not a folder; pass another --out")
+        check_output_folder(out_dir, REPORT_JSON, overwrite or out is None)
 
     from tqdm.auto import tqdm
 
@@ -503,6 +523,8 @@ def evaluate(
         "out": None,
     }
     if out_dir is not None:
+        if out is None and not overwrite:
+            out_dir = claim_output_folder(out_dir)  # evaluation, evaluation-2, ...: never an earlier one
         out_dir.mkdir(parents=True, exist_ok=True)
         report["out"] = str(out_dir)
         files: dict[str, Any] = {}
@@ -706,17 +728,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Closed-loop evaluation of a checkpoint over team sizes (expert vs learned), "
         "or of every run of a sweep with --scalability.",
     )
-    parser.add_argument("checkpoint", nargs="?", help="checkpoint file (lemurs fit's checkpoints/best.ckpt, or save_policy's)")
+    parser.add_argument("checkpoint", nargs="?", help="checkpoint file (lemurs fit's checkpoints/best.ckpt, or save_policy's), or a run directory (its best checkpoint)")
     parser.add_argument("--scalability", metavar="SWEEP_DIR", help="evaluate every run of a sweep and plot test loss / n (paper Fig. 3)")
-    parser.add_argument("--robots", type=int, nargs="+", default=list(DEFAULT_ROBOTS), metavar="N", help="team sizes (default 4 8 16 32 64)")
+    parser.add_argument("--robots", type=int, nargs="+", default=None, metavar="N", help="team sizes, checked before any work (default 4 8 16 32 64; a fixed-size backbone: its training size)")
     parser.add_argument("--trials", type=int, default=10, help="rollouts per team size (default 10)")
     parser.add_argument("--horizon", type=float, default=None, metavar="SECONDS", help="simulated time (default the task's K*T = 10 s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
     parser.add_argument("--task", default=None, help="fail unless the checkpoint was trained on this task")
-    parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default <run_dir>/evaluation)")
+    parser.add_argument("--out", default=None, metavar="DIR", help="output folder (default <run_dir>/evaluation, numbered evaluation-2, ... if taken); one that holds an evaluation is refused unless --overwrite")
+    parser.add_argument("--overwrite", action="store_true", help="replace the evaluation already in --out (or in the default folder)")
     parser.add_argument("--plots", action="store_true", help="trajectory PNGs (expert | learned), energy and attention pictures")
     parser.add_argument("--gif", action="store_true", help="animated GIF of the rollouts")
-    parser.add_argument("--plot-robots", "--plot_robots", dest="plot_robots", type=int, nargs="+", default=list(DEFAULT_PLOT_ROBOTS), metavar="N", help="team sizes of the pictures (default 4 12)")
+    parser.add_argument("--plot-robots", "--plot_robots", dest="plot_robots", type=int, nargs="+", default=None, metavar="N", help="team sizes of the pictures (default 4 12; a fixed-size backbone: its training size)")
     parser.add_argument("--collision-distance", "--collision_distance", dest="collision_distance", type=float, default=DEFAULT_COLLISION_DISTANCE, metavar="M", help=f"close-pair distance in metres (default {DEFAULT_COLLISION_DISTANCE})")
     parser.add_argument("--goal-tolerance", "--goal_tolerance", dest="goal_tolerance", type=float, default=DEFAULT_GOAL_TOLERANCE, metavar="M", help=f"goal-reached tolerance in metres (default {DEFAULT_GOAL_TOLERANCE})")
     parser.add_argument("--goal-reference", "--goal_reference", dest="goal_reference", choices=GOAL_REFERENCES, default="auto", help="goal of 'goal reached': each robot's, the team centroid's, or auto (centroid for a shared goal such as flocking's origin)")
@@ -749,7 +772,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             result = scalability(
                 args.scalability,
-                robots=args.robots,
+                robots=args.robots or list(DEFAULT_ROBOTS),
                 trials=args.trials,
                 horizon=args.horizon,
                 seed=args.seed,
@@ -781,6 +804,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             goal_tolerance=args.goal_tolerance,
             goal_reference=args.goal_reference,
             progress=not args.no_progress,
+            strict=True,
+            overwrite=args.overwrite,
         )
     except (CheckpointError, EvaluationError, UnknownNameError, OSError, ValueError) as error:
         message = " ".join(str(error).split())

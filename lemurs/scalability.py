@@ -256,6 +256,7 @@ def scalability(
                         goal_tolerance=goal_tolerance,
                         goal_reference=goal_reference,
                         progress=False,
+                        overwrite=True,  # a stale or --force evaluation of this sweep run is redone in place
                     )
                 except (EvaluationError, ValueError, OSError) as error:
                     missing[name] = f"evaluation failed: {' '.join(str(error).split())}"
