@@ -17,6 +17,11 @@ A sweep spec is a YAML file::
       trainer.max_steps: 3000
     jobs: 2                           # optional: default for --jobs
 
+Every run's options are checked as ``lemurs fit`` will check them (parsed, names resolved,
+the policy built as a dry run) before anything runs: ``--dry-run`` rejects a spec with any run
+``lemurs fit`` would refuse (an unknown option is named with the valid ones), and a real
+invocation refuses a spec in which no run could start (a few bad runs fail on their own, logged).
+
 Every run is one ``lemurs fit`` process (nothing is shared between runs, wandb state
 included)::
 
@@ -1171,6 +1176,8 @@ def run_sweep(
     if dry_run:
         previous = _previous_runs(sweep_dir, keep_aside=False)
         entries, actions = _plan_entries(plans, sweep_dir, fit_command, selected, rerun_failed, previous)
+        if command is None:  # the options of every run it would start, checked as `lemurs fit` will
+            check_plans([plan for plan in plans if actions[plan.name] in STARTING_ACTIONS], sweep_dir / "runs", spec_path)
         for entry in entries:
             entry["action"] = actions[entry["name"]]
         _print_plan(spec, sweep_dir, entries, launcher, jobs or spec.jobs or 1)
@@ -1179,6 +1186,9 @@ def run_sweep(
     with _sweep_lock(sweep_dir):  # decide what to run only once no other sweep can change it
         previous = _previous_runs(sweep_dir, keep_aside=True)
         entries, actions = _plan_entries(plans, sweep_dir, fit_command, selected, rerun_failed, previous)
+        if command is None:  # refused when no run could start; a few bad runs fail on their own, logged
+            starting = [plan for plan in plans if actions[plan.name] in STARTING_ACTIONS]
+            check_plans(starting, sweep_dir / "runs", spec_path, only_if_all_fail=True)
         return _execute(
             spec,
             sweep_dir,
@@ -1193,6 +1203,26 @@ def run_sweep(
             poll_interval=poll_interval,
             grace=grace,
         )
+
+
+#: What :func:`_decide` says for a run that this invocation starts.
+STARTING_ACTIONS = ("run", "resume", "restart", "rerun")
+
+
+def check_plans(plans: Sequence[RunPlan], runs_dir: Path, spec_path: Any = None, only_if_all_fail: bool = False) -> None:
+    """Raise :class:`SweepSpecError` naming the first run whose options ``lemurs fit`` would reject
+    (with ``only_if_all_fail``, only when every run would)."""
+    from lemurs.training import check_fit_arguments
+
+    if not plans:
+        return
+    errors = check_fit_arguments([plan.arguments(runs_dir) for plan in plans])
+    bad = [(plan, error) for plan, error in zip(plans, errors) if error is not None]
+    if bad and (len(bad) == len(plans) or not only_if_all_fail):
+        plan, error = bad[0]
+        where = f"{spec_path}: " if isinstance(spec_path, (str, os.PathLike)) else ""
+        more = f" (and {len(bad) - 1} more runs)" if len(bad) > 1 else ""
+        raise SweepSpecError(f"{where}run {plan.name}{more}: {error}")
 
 
 def _previous_runs(sweep_dir: Path, keep_aside: bool) -> list[dict[str, Any]]:
@@ -1645,7 +1675,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--launcher", choices=("local", "ray"), default="local", help="local processes or Ray tasks")
     parser.add_argument("--ray-address", help="address of an existing Ray cluster (default $RAY_ADDRESS or auto)")
     parser.add_argument("--ray-cpus-per-run", type=float, default=1.0, help="CPUs Ray reserves for each run")
-    parser.add_argument("--dry-run", action="store_true", help="list the runs and their commands; run nothing")
+    parser.add_argument("--dry-run", action="store_true", help="check every run's options as lemurs fit will, list the runs and their commands; run nothing")
     parser.add_argument("--rerun-failed", action="store_true", help="rerun runs that failed before")
     parser.add_argument("--export-wandb", metavar="FILE", help="write the grid as a wandb sweep config and exit")
     parser.add_argument("--only", metavar="NAME_GLOB", action="append", help="run only runs whose name matches (repeatable)")

@@ -703,6 +703,9 @@ class LemursCLI(LightningCLI):
     def before_instantiate_classes(self) -> None:
         subcommand = self.subcommand
         config = self.config[subcommand]
+        if getattr(self, "_check_only", False):
+            self._validate(config)
+            raise _ArgumentsChecked()
         if subcommand == "fit":
             config = self._prepare_fit(config)
         else:
@@ -1125,6 +1128,43 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
         if hasattr(cli, "_exported_environment"):
             cli._clear_environment()
     return cli, None
+
+
+class _ArgumentsChecked(Exception):
+    """Stops a check-only CLI once its config is validated (nothing is built)."""
+
+
+def check_fit_arguments(argument_lists: Sequence[Sequence[str]]) -> list[str | None]:
+    """Parse and validate ``lemurs fit`` argument lists as real runs would, running nothing.
+
+    Returns one entry per list: ``None`` when it is valid, else the one-line error that
+    ``lemurs fit`` would print (unknown options with the valid ones, bad values, names that
+    are not registered, a model that cannot be built). The parser is built once.
+    """
+    cli: LemursCLI | None = None
+    errors: list[str | None] = []
+    for arguments in argument_lists:
+        arguments = ["fit", *[str(argument) for argument in arguments]]
+        try:
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
+                if cli is None or not hasattr(cli, "parser"):
+                    cli = LemursCLI.__new__(LemursCLI)
+                    cli._check_only = True
+                    LemursCLI.__init__(cli, args=arguments)
+                else:
+                    cli.parse_arguments(cli.parser, arguments)
+                    cli.subcommand = "fit"
+                    cli._validate(cli.config["fit"])
+        except _ArgumentsChecked:
+            errors.append(None)
+        except ArgumentError as error:
+            errors.append(explain_parse_error(str(error), parser_options(cli.parser, "fit")))
+        except ConfigError as error:
+            errors.append(str(error))
+        else:
+            errors.append(None)
+    return errors
 
 
 def run(argv: Any, datamodule_class: type | None = None) -> LemursCLI:
