@@ -58,6 +58,57 @@ def _limits(arrays: Sequence[np.ndarray], margin: float = 0.08) -> tuple[tuple[f
     return (centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half)
 
 
+#: A learned panel wider than this many times the expert's is clipped to that width.
+CLIP_FACTOR = 3.0
+Limits = tuple[tuple[float, float], tuple[float, float]]
+
+
+def panel_limits(expert: np.ndarray, learned: np.ndarray, goal: np.ndarray) -> tuple[Limits, Limits]:
+    """The expert and learned panels' limits, each scaled to its own paths and the goals.
+
+    A learned panel whose robots stray so far that it would be more than :data:`CLIP_FACTOR`
+    times as wide as the expert's is clipped to that width around the expert's view (robots
+    out of view are then marked on its edge, see :func:`out_of_view`).
+    """
+    expert_limits, learned_limits = _limits([expert, goal]), _limits([learned, goal])
+    expert_half = (expert_limits[0][1] - expert_limits[0][0]) / 2
+    if (learned_limits[0][1] - learned_limits[0][0]) / 2 > CLIP_FACTOR * expert_half:
+        half = CLIP_FACTOR * expert_half
+        centre = [(low + high) / 2 for low, high in expert_limits]
+        learned_limits = ((centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half))
+    return expert_limits, learned_limits
+
+
+def out_of_view(positions: np.ndarray, limits: Limits) -> np.ndarray:
+    """Which of ``positions`` ``[robots, >= 2]`` lie outside ``limits`` (non-finite ones included)."""
+    x, y = positions[..., 0], positions[..., 1]
+    inside = (x >= limits[0][0]) & (x <= limits[0][1]) & (y >= limits[1][0]) & (y <= limits[1][1])
+    return ~inside
+
+
+def _clip_to_view(positions: np.ndarray, limits: Limits) -> np.ndarray:
+    """``positions`` ``[robots, >= 2]`` moved onto the edge of the view where they leave it."""
+    clipped = np.nan_to_num(positions[..., :2].copy(), nan=0.0)
+    clipped[..., 0] = np.clip(clipped[..., 0], *limits[0])
+    clipped[..., 1] = np.clip(clipped[..., 1], *limits[1])
+    return clipped
+
+
+def _mark_out_of_view(ax: Any, trajectory: np.ndarray, limits: Limits) -> int:
+    """Triangles on the edge for robots that end out of view, and a note; returns their count."""
+    robots = trajectory.shape[1]
+    outside = out_of_view(trajectory[-1], limits)
+    if not outside.any():
+        return 0
+    edge = _clip_to_view(trajectory[-1], limits)
+    for robot in np.flatnonzero(outside):
+        ax.plot(edge[robot, 0], edge[robot, 1], "^", color=_colour(robots, robot), markersize=8, markeredgecolor="k")
+    count = int(outside.sum())
+    ax.text(0.02, 0.02, f"{count} robot{'s' if count > 1 else ''} out of view (triangles on the edge)", transform=ax.transAxes,
+            fontsize=8, color="crimson", va="bottom")
+    return count
+
+
 def _finish_team_axes(ax: Any, trajectory: np.ndarray, limits: tuple[tuple[float, float], tuple[float, float]]) -> None:
     robots = trajectory.shape[1]
     for robot in range(robots):
@@ -93,23 +144,39 @@ def plot_expert_and_learned(
 ) -> Path:
     """Expert (left) and learned (right) trajectories from the same start, as paper Fig. 2.
 
-    Both panels share equal, identical axes so that the paths compare at a glance.
+    Each panel has equal axes scaled to its own paths (:func:`panel_limits`), so a far-off
+    learned robot never shrinks the expert's picture; robots beyond a clipped learned view
+    are marked on its edge.
 
     Shapes:
         expert, learned: ``[samples, robots, 4]``; goal: ``[robots, 4]``
     """
-    expert, learned, goal = _numpy(expert), _numpy(learned), _numpy(goal)
-    _check_team(expert, goal, "expert")
-    _check_team(learned, goal, "learned")
-    limits = _limits([expert, learned, goal])
-    figure, axes = plt.subplots(1, 2, figsize=(11, 5.8), layout="constrained")
+    figure = expert_and_learned_figure(expert, learned, goal, expert_label=expert_label, learned_label=learned_label)
     try:
-        for ax, trajectory, label in ((axes[0], expert, expert_label), (axes[1], learned, learned_label)):
-            plot_trajectories(torch.from_numpy(trajectory), torch.from_numpy(goal), title=label, ax=ax)
-            _finish_team_axes(ax, trajectory, limits)
         return _save(figure, path, title, dpi)
     finally:
         plt.close(figure)
+
+
+def expert_and_learned_figure(
+    expert: Tensor | np.ndarray,
+    learned: Tensor | np.ndarray,
+    goal: Tensor | np.ndarray,
+    *,
+    expert_label: str = "expert",
+    learned_label: str = "learned",
+) -> Any:
+    """The open figure of :func:`plot_expert_and_learned` (the caller closes it)."""
+    expert, learned, goal = _numpy(expert), _numpy(learned), _numpy(goal)
+    _check_team(expert, goal, "expert")
+    _check_team(learned, goal, "learned")
+    limits = panel_limits(expert, learned, goal)
+    figure, axes = plt.subplots(1, 2, figsize=(11, 5.8), layout="constrained")
+    for ax, trajectory, label, view in zip(axes, (expert, learned), (expert_label, learned_label), limits):
+        plot_trajectories(torch.from_numpy(trajectory), torch.from_numpy(goal), title=label, ax=ax)
+        _finish_team_axes(ax, trajectory, view)
+        _mark_out_of_view(ax, trajectory, view)
+    return figure
 
 
 def plot_energy(
@@ -289,10 +356,12 @@ def animate_expert_and_learned(
     fps = min(25.0, max(2.0, len(frames) / duration)) if duration > 0 else 10.0
     robots = goal.shape[0]
     colours = [_colour(robots, robot) for robot in range(robots)]
-    limits = _limits([expert, learned, goal])
+    views = panel_limits(expert, learned, goal)
     figure, axes = plt.subplots(1, 2, figsize=(9, 4.8))
     artists = []
-    for ax, trajectory, label in ((axes[0], expert, "expert"), (axes[1], learned, "learned")):
+    for ax, trajectory, label, limits in zip(axes, (expert, learned), ("expert", "learned"), views):
+        if out_of_view(trajectory[:, :, :2].reshape(-1, 2), limits).any():
+            label = f"{label} (robots out of view drawn on the edge)"
         ax.scatter(goal[:, 0], goal[:, 1], marker="x", c=colours, s=40, linewidths=1.6, label="goal")
         trails = [ax.plot([], [], color=colours[r], linewidth=1.0, alpha=0.8)[0] for r in range(robots)]
         dots = ax.scatter(trajectory[0, :, 0], trajectory[0, :, 1], c=colours, s=28, zorder=3, label="robot")
@@ -332,10 +401,10 @@ def animate_expert_and_learned(
             artist.set_visible(True)
         with writer.saving(figure, str(path), dpi):
             for frame in frames:
-                for trajectory, trails, dots in artists:
+                for index, (trajectory, trails, dots) in enumerate(artists):
                     for robot, trail in enumerate(trails):
                         trail.set_data(trajectory[: frame + 1, robot, 0], trajectory[: frame + 1, robot, 1])
-                    dots.set_offsets(trajectory[frame, :, :2])
+                    dots.set_offsets(_clip_to_view(trajectory[frame], views[index]))
                 clock.set_text(f"t = {frame * step:.2f} s")
                 writer.grab_frame()
     finally:
@@ -441,6 +510,8 @@ __all__ = [
     "attention_snapshot",
     "plot_attention",
     "plot_energy",
+    "expert_and_learned_figure",
+    "panel_limits",
     "plot_expert_and_learned",
     "plot_scalability",
 ]

@@ -103,12 +103,8 @@ def plot_side_by_side(
     figure, axes = plt.subplots(1, 2, figsize=(11, 5.5))
     plot_trajectories(expert, goal, title=titles[0], ax=axes[0])
     plot_trajectories(learned, goal, title=titles[1], ax=axes[1])
-    limits_x = [min(a.get_xlim()[0] for a in axes), max(a.get_xlim()[1] for a in axes)]
-    limits_y = [min(a.get_ylim()[0] for a in axes), max(a.get_ylim()[1] for a in axes)]
-    for axis in axes:  # shared limits, equal aspect by resizing the box
-        axis.set_aspect("equal", adjustable="box")
-        axis.set_xlim(limits_x)
-        axis.set_ylim(limits_y)
+    for axis in axes:  # each panel scaled to its own paths: a far-off robot never shrinks the other
+        axis.set_aspect("equal", adjustable="datalim")
     figure.tight_layout()
     if path is not None:
         figure.savefig(os.fspath(path), dpi=150)
