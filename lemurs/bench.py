@@ -2,7 +2,7 @@
 
 Every suite is a module in :mod:`lemurs.benchmarks` with ``add_arguments(parser)`` and
 ``run(args) -> list[dict]``; rows are printed as a table and written, with the machine
-description, to ``--json`` (default ``bench-SUITE.json``). Timings are medians over
+description, to ``--json`` (default ``outputs/bench-SUITE.json``, an ignored folder). Timings are medians over
 ``--repeats`` runs. The number of torch threads is fixed by ``--threads`` and reported.
 """
 
@@ -116,6 +116,11 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def default_json_path(suite: str) -> str:
+    """Where a suite's JSON goes without ``--json``: ``outputs/bench-SUITE.json``."""
+    return os.path.join("outputs", f"bench-{suite}.json")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0].startswith("-"):
@@ -129,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"lemurs bench {name}", description=module.__doc__)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per case (median)")
-    parser.add_argument("--json", default=None, help=f"output JSON path (default bench-{name}.json)")
+    parser.add_argument("--json", default=None, help=f"output JSON path (default {default_json_path(name)})")
     module.add_arguments(parser)
     args = parser.parse_args(argv[1:])
     import torch
@@ -137,7 +142,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     rows = module.run(args)
     print(format_table(rows))
-    path = args.json or f"bench-{name}.json"
+    path = args.json or default_json_path(name)
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
     with open(path, "w") as handle:
         json.dump({"suite": name, "machine": machine(), "repeats": args.repeats, "rows": rows}, handle, indent=2)
     print(f"\nwrote {path} (torch threads: {torch.get_num_threads()}, medians of {args.repeats} runs)")

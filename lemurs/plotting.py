@@ -81,6 +81,7 @@ def plot_trajectories(
         ax.set_title(title)
     if path is not None:
         figure.tight_layout()
+        os.makedirs(os.path.dirname(os.fspath(path)) or ".", exist_ok=True)
         figure.savefig(os.fspath(path), dpi=150)
     if own_figure and path is not None:
         plt.close(figure)

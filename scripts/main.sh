@@ -2,7 +2,7 @@
 # The main job: install, train the self-attention policy on fixed swapping (n = 4) with a
 # CPU-sized config, evaluate it on 4 and 12 robots and draw the trajectories.
 # Outputs: runs/quickstart/ (checkpoints, metrics.csv, wandb/, summary.json) and
-#          runs/quickstart/evaluation/ (report.md, report.json, PNG pictures, GIF).
+#          runs/quickstart/evaluation/ (evaluation.md, evaluation.json, PNG pictures, GIF).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
