@@ -9,7 +9,9 @@
   renamed into place, so an entry is either complete or absent; a file whose checksum does
   not match is reported, never silently used or overwritten (``regenerate=True`` /
   ``--regenerate`` replaces it).
-* :func:`generate_main` is ``lemurs generate``.
+* :func:`generate_main` is ``lemurs generate``; ``lemurs cache list | clear`` (:mod:`lemurs.cache`)
+  shows and removes entries. ``lemurs generate`` and ``lemurs fit`` print the entry they use,
+  its size and the cache's total.
 * :class:`DemonstrationDataModule` cuts the trajectories into windows (spec §4) and serves
   the paper's protocol: a new random batch of windows every ``resample_every`` steps, and a
   fixed, seeded subset of evaluation windows for validation and test.
@@ -437,7 +439,10 @@ def generate_main(argv: Sequence[str] | None = None) -> int:
         return 1
     elapsed = time.perf_counter() - started
     generation = float(dataset.metadata.get("generation_seconds", float("nan")))
+    from lemurs.cache import usage_line
+
     print(f"dataset: {dataset.path}")
+    print(f"  {usage_line(dataset.path)}")
     print(
         f"  train {list(dataset.train.shape)}, evaluation {list(dataset.evaluation.shape)} "
         f"(ready in {elapsed:.2f} s; generated {dataset.metadata.get('created')} in {generation:.2f} s)"
@@ -656,8 +661,12 @@ def _build_datamodule_class() -> type:
             )
 
         def prepare_data(self) -> None:
-            """Generate the dataset into the cache if it is not there (rank 0 only)."""
-            self._generate(progress=True)
+            """Generate the dataset into the cache if it is not there (rank 0 only); say where."""
+            from lemurs.cache import usage_line
+
+            dataset = self._generate(progress=True)
+            if dataset.path is not None:
+                print(usage_line(dataset.path), file=sys.stderr)
 
         def setup(self, stage: str | None = None) -> None:
             """Load the (cached) dataset and fix the evaluation windows."""
