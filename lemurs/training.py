@@ -34,6 +34,12 @@ after that update; ``untrained_val_loss`` (the validation loss before any update
 windows) sits in row 0. A resume keeps the rows before the checkpoint's step and re-logs the
 rest, so the step column stays continuous (the file as it was is kept beside it).
 
+A resume never loses what the run recorded (:mod:`lemurs.resume`): a run whose last checkpoint
+is already at ``max_steps`` is left exactly as it is (``lemurs fit`` says so and exits 0; raise
+``--trainer.max_steps`` to train further), a resumed summary keeps the lowest ``best_val_loss``,
+and ``--ckpt_path last`` with a ``--run_name`` that does not exist is an error naming the runs
+that do.
+
 ``lemurs validate`` / ``lemurs test --ckpt_path CKPT`` (a file, or ``last`` / ``best`` with
 ``--run_name``) evaluate a checkpoint on the same evaluation windows; the checkpoint's model and
 task win over the config (as in LightningCLI), and its training run's data options fill in the
@@ -48,7 +54,6 @@ rank 0 writes logs, checkpoints and the summary.
 
 from __future__ import annotations
 
-import difflib
 import inspect
 import json
 import math
@@ -73,6 +78,7 @@ from torch import Tensor
 
 from lemurs.backbones import BACKBONES
 from lemurs.fit_help import LemursArgumentParser, explain_parse_error, parser_options
+from lemurs.resume import RunAlreadyFinished, existing_runs, keep_recorded, refuse_finished_run
 from lemurs.head import PortHamiltonianPolicy, create_policy
 from lemurs.loggers import (
     RunCSVLogger,
@@ -143,22 +149,6 @@ class TrainingDiverged(RuntimeError):
 
 class ConfigError(ValueError):
     """A configuration rejected before any data generation or training starts."""
-
-
-class RunAlreadyFinished(Exception):
-    """``--ckpt_path last`` on a run that already reached ``max_steps``: nothing is changed.
-
-    Attributes:
-        summary: the run's ``summary.json`` as it was.
-    """
-
-    def __init__(self, run_dir: Path, step: int, max_steps: int) -> None:
-        self.run_dir = run_dir
-        self.summary = json.loads((run_dir / SUMMARY_FILE).read_text())
-        super().__init__(
-            f"run {run_dir} already reached max_steps ({step} of {max_steps}); nothing changed "
-            f"(raise --trainer.max_steps to train it further)"
-        )
 
 
 # ---------------------------------------------------------------------------------------
@@ -543,8 +533,8 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
     """The run directory of ``lemurs fit`` (the contract in the module docstring).
 
     * ``ckpt_path="last"``: resume ``run_root/run_name`` from ``checkpoints/last.ckpt``; with
-      no checkpoint there yet, start it over from step 0 in the same directory (or in a new
-      one if it does not exist).
+      no checkpoint there yet, start it over from step 0 in the same directory; a run that
+      does not exist is a :class:`ConfigError` naming the runs of ``run_root``.
     * ``ckpt_path`` a file inside ``run_root/run_name``: resume that directory from it.
     * another file: a new directory, training continuing from that checkpoint's state.
     * ``None``: a new directory; an existing one gets a ``-2``, ``-3``, … suffix.
@@ -560,7 +550,7 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
             return RunDirectory(base, None, 0, True, _free_config_name(base))
         raise ConfigError(
             f"--ckpt_path last: there is no run {run_name!r} in {str(run_root)!r} to resume; "
-            f"{_existing_runs(run_root, run_name)} (leave out --ckpt_path to start a new run)"
+            f"{existing_runs(run_root, run_name, CHECKPOINT_DIR)} (leave out --ckpt_path to start a new run)"
         )
     if ckpt_path is not None:
         if ckpt_path in {"best", "hpc", "registry"}:
@@ -573,25 +563,6 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
             return RunDirectory(base, checkpoint, step, True, _free_config_name(base))
         return RunDirectory(claim_run_directory(run_root, run_name), checkpoint, step, False)
     return RunDirectory(claim_run_directory(run_root, run_name))
-
-
-def _existing_runs(run_root: str | os.PathLike, run_name: str) -> str:
-    """``existing runs: a, b (did you mean 'a'?)`` for an error message."""
-    root = Path(run_root)
-    names = sorted(p.name for p in root.iterdir() if p.is_dir() and (p / CHECKPOINT_DIR).is_dir()) if root.is_dir() else []
-    if not names:
-        return "it holds no runs"
-    close = difflib.get_close_matches(run_name, names, n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return f"existing runs: {', '.join(names)}{hint}"
-
-
-def _refuse_finished_run(run: RunDirectory, max_steps: Any) -> None:
-    """Raise :class:`RunAlreadyFinished` when a resumed run with a summary is at ``max_steps``."""
-    if not run.resumed or run.checkpoint is None or not isinstance(max_steps, int) or max_steps <= 0:
-        return
-    if run.resume_step >= max_steps and (run.path / SUMMARY_FILE).is_file():
-        raise RunAlreadyFinished(run.path, run.resume_step, max_steps)
 
 
 def _run_directory_of(checkpoint: Path) -> Path | None:
@@ -705,7 +676,7 @@ class LemursCLI(LightningCLI):
         config = self.config[subcommand]
         if getattr(self, "_check_only", False):
             self._validate(config)
-            raise _ArgumentsChecked()
+            raise ArgumentsChecked()
         if subcommand == "fit":
             config = self._prepare_fit(config)
         else:
@@ -806,7 +777,7 @@ class LemursCLI(LightningCLI):
                 run = RunDirectory(base, None if ckpt is None else Path(ckpt).expanduser().resolve())
         else:
             run = resolve_fit_run(config.run_root, run_name, ckpt)
-            _refuse_finished_run(run, config.trainer.get("max_steps"))
+            refuse_finished_run(run, config.trainer.get("max_steps"), SUMMARY_FILE)
         if run.checkpoint is not None and run.checkpoint != applied:
             config = self._apply_checkpoint_config(config, run.checkpoint)
             self._validate(config)
@@ -1034,7 +1005,7 @@ class LemursCLI(LightningCLI):
             "run_dir": str(run.path.resolve()),
         }
         if run.resumed:
-            summary = _keep_recorded(summary, run.path / SUMMARY_FILE)
+            summary = keep_recorded(summary, run.path / SUMMARY_FILE)
         _write_json(run.path / SUMMARY_FILE, summary)
         return summary
 
@@ -1061,22 +1032,6 @@ class LemursCLI(LightningCLI):
         }
         _write_json(run.path / RESULTS_FILE, summary)
         return summary
-
-
-def _keep_recorded(summary: dict[str, Any], previous_path: Path) -> dict[str, Any]:
-    """A resumed run's summary never loses what the earlier one recorded (lowest best, last final)."""
-    try:
-        previous = json.loads(previous_path.read_text())
-    except (OSError, ValueError):
-        return summary
-    bests = [v for v in (summary.get("best_val_loss"), previous.get("best_val_loss")) if isinstance(v, (int, float))]
-    merged = dict(summary, best_val_loss=min(bests) if bests else None)
-    for key in ("final_val_loss", "untrained_val_loss"):
-        if merged.get(key) is None:
-            merged[key] = previous.get(key)
-    if isinstance(previous.get("wall_time_s"), (int, float)):
-        merged["wall_time_s"] = max(merged["wall_time_s"], previous["wall_time_s"])
-    return merged
 
 
 def _write_json(path: Path, payload: Mapping[str, Any]) -> None:
@@ -1130,41 +1085,8 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
     return cli, None
 
 
-class _ArgumentsChecked(Exception):
-    """Stops a check-only CLI once its config is validated (nothing is built)."""
-
-
-def check_fit_arguments(argument_lists: Sequence[Sequence[str]]) -> list[str | None]:
-    """Parse and validate ``lemurs fit`` argument lists as real runs would, running nothing.
-
-    Returns one entry per list: ``None`` when it is valid, else the one-line error that
-    ``lemurs fit`` would print (unknown options with the valid ones, bad values, names that
-    are not registered, a model that cannot be built). The parser is built once.
-    """
-    cli: LemursCLI | None = None
-    errors: list[str | None] = []
-    for arguments in argument_lists:
-        arguments = ["fit", *[str(argument) for argument in arguments]]
-        try:
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message="LightningCLI's args parameter is intended")
-                if cli is None or not hasattr(cli, "parser"):
-                    cli = LemursCLI.__new__(LemursCLI)
-                    cli._check_only = True
-                    LemursCLI.__init__(cli, args=arguments)
-                else:
-                    cli.parse_arguments(cli.parser, arguments)
-                    cli.subcommand = "fit"
-                    cli._validate(cli.config["fit"])
-        except _ArgumentsChecked:
-            errors.append(None)
-        except ArgumentError as error:
-            errors.append(explain_parse_error(str(error), parser_options(cli.parser, "fit")))
-        except ConfigError as error:
-            errors.append(str(error))
-        else:
-            errors.append(None)
-    return errors
+class ArgumentsChecked(Exception):
+    """Stops a check-only CLI once its config is validated (:mod:`lemurs.fit_check`)."""
 
 
 def run(argv: Any, datamodule_class: type | None = None) -> LemursCLI:
