@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import csv
+import os
+import subprocess
+import sys
 import json
 import re
 import warnings
@@ -70,7 +73,7 @@ def test_resuming_a_mistyped_run_name_fails_and_names_the_runs(tmp_path: Path, c
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
     assert "no run 'quickstrat'" in err and "existing runs: flocking-mlp-s0, quickstart" in err
-    assert "did you mean 'quickstart'?" in err and "Seed set" not in err
+    assert "did you mean 'quickstart'?" in err
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["flocking-mlp-s0", "quickstart"]
     assert not (tmp_path / "data").exists()  # nothing generated
 
@@ -95,7 +98,7 @@ def test_bad_options_give_one_line_naming_the_typed_option(tmp_path: Path, capsy
     err = captured.err.strip()
     assert len(err.splitlines()) == 1, err
     assert re.search(expected, err), err
-    assert "model.robots" not in err and "Seed set" not in captured.out + captured.err
+    assert "model.robots" not in err
     assert not (tmp_path / "runs" / "run").exists()
 
 
@@ -131,3 +134,13 @@ def test_a_random_seed_is_chosen_before_the_run_is_named(tmp_path: Path) -> None
 def test_config_errors_raise_from_python(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="no run 'missing'"):
         fit([*tiny(tmp_path, name="missing"), "--ckpt_path", "last"])
+
+
+def test_the_command_prints_only_the_error_line(tmp_path: Path) -> None:
+    """No "Seed set to 0" (or any other) line before the error, as a user sees it."""
+    command = [sys.executable, "-m", "lemurs.cli", "fit", *tiny(tmp_path), "--data.batch_size", "0"]
+    environment = {**os.environ, "WANDB_MODE": "disabled", "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(command, capture_output=True, text=True, env=environment, timeout=300)
+    assert result.returncode == 2
+    lines = (result.stdout + result.stderr).strip().splitlines()
+    assert lines == ["lemurs fit: error: the data config is invalid: batch_size must be a positive integer, got 0"]
