@@ -25,6 +25,8 @@ from lemurs.plotting import plot_trajectories  # noqa: I001 - selects the Agg ba
 
 import matplotlib.pyplot as plt  # noqa: E402
 
+from lemurs.panel_views import Limits, clip_to_view, out_of_view, panel_limits  # noqa: E402
+
 PathLike = str | os.PathLike
 
 
@@ -47,60 +49,13 @@ def _colour(robots: int, robot: int) -> Any:
     return plt.get_cmap("turbo")(robot / max(1, robots - 1))
 
 
-def _limits(arrays: Sequence[np.ndarray], margin: float = 0.08) -> tuple[tuple[float, float], tuple[float, float]]:
-    """Common square-ish x and y limits of the finite positions of ``arrays`` ``[..., >= 2]``."""
-    points = np.concatenate([a[..., :2].reshape(-1, 2) for a in arrays])
-    points = points[np.isfinite(points).all(axis=1)]
-    if points.size == 0:
-        return (-1.0, 1.0), (-1.0, 1.0)
-    low, high = points.min(axis=0), points.max(axis=0)
-    centre, half = (low + high) / 2, max(float((high - low).max()) / 2, 0.5) * (1 + margin)
-    return (centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half)
-
-
-#: A learned panel wider than this many times the expert's is clipped to that width.
-CLIP_FACTOR = 3.0
-Limits = tuple[tuple[float, float], tuple[float, float]]
-
-
-def panel_limits(expert: np.ndarray, learned: np.ndarray, goal: np.ndarray) -> tuple[Limits, Limits]:
-    """The expert and learned panels' limits, each scaled to its own paths and the goals.
-
-    A learned panel whose robots stray so far that it would be more than :data:`CLIP_FACTOR`
-    times as wide as the expert's is clipped to that width around the expert's view (robots
-    out of view are then marked on its edge, see :func:`out_of_view`).
-    """
-    expert_limits, learned_limits = _limits([expert, goal]), _limits([learned, goal])
-    expert_half = (expert_limits[0][1] - expert_limits[0][0]) / 2
-    if (learned_limits[0][1] - learned_limits[0][0]) / 2 > CLIP_FACTOR * expert_half:
-        half = CLIP_FACTOR * expert_half
-        centre = [(low + high) / 2 for low, high in expert_limits]
-        learned_limits = ((centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half))
-    return expert_limits, learned_limits
-
-
-def out_of_view(positions: np.ndarray, limits: Limits) -> np.ndarray:
-    """Which of ``positions`` ``[robots, >= 2]`` lie outside ``limits`` (non-finite ones included)."""
-    x, y = positions[..., 0], positions[..., 1]
-    inside = (x >= limits[0][0]) & (x <= limits[0][1]) & (y >= limits[1][0]) & (y <= limits[1][1])
-    return ~inside
-
-
-def _clip_to_view(positions: np.ndarray, limits: Limits) -> np.ndarray:
-    """``positions`` ``[robots, >= 2]`` moved onto the edge of the view where they leave it."""
-    clipped = np.nan_to_num(positions[..., :2].copy(), nan=0.0)
-    clipped[..., 0] = np.clip(clipped[..., 0], *limits[0])
-    clipped[..., 1] = np.clip(clipped[..., 1], *limits[1])
-    return clipped
-
-
 def _mark_out_of_view(ax: Any, trajectory: np.ndarray, limits: Limits) -> int:
     """Triangles on the edge for robots that end out of view, and a note; returns their count."""
     robots = trajectory.shape[1]
     outside = out_of_view(trajectory[-1], limits)
     if not outside.any():
         return 0
-    edge = _clip_to_view(trajectory[-1], limits)
+    edge = clip_to_view(trajectory[-1], limits)
     for robot in np.flatnonzero(outside):
         ax.plot(edge[robot, 0], edge[robot, 1], "^", color=_colour(robots, robot), markersize=8, markeredgecolor="k")
     count = int(outside.sum())
@@ -404,7 +359,7 @@ def animate_expert_and_learned(
                 for index, (trajectory, trails, dots) in enumerate(artists):
                     for robot, trail in enumerate(trails):
                         trail.set_data(trajectory[: frame + 1, robot, 0], trajectory[: frame + 1, robot, 1])
-                    dots.set_offsets(_clip_to_view(trajectory[frame], views[index]))
+                    dots.set_offsets(clip_to_view(trajectory[frame], views[index]))
                 clock.set_text(f"t = {frame * step:.2f} s")
                 writer.grab_frame()
     finally:
