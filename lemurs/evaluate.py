@@ -726,7 +726,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="lemurs evaluate",
         description="Closed-loop evaluation of a checkpoint over team sizes (expert vs learned), "
-        "or of every run of a sweep with --scalability.",
+        "or of every run of a sweep with --scalability. A new evaluation never overwrites an earlier one: "
+        "the default folder <run_dir>/evaluation is numbered evaluation-2, ... when taken, and an --out "
+        "folder that holds an evaluation is refused unless --overwrite.",
     )
     parser.add_argument("checkpoint", nargs="?", help="checkpoint file (lemurs fit's checkpoints/best.ckpt, or save_policy's), or a run directory (its best checkpoint)")
     parser.add_argument("--scalability", metavar="SWEEP_DIR", help="evaluate every run of a sweep and plot test loss / n (paper Fig. 3)")
