@@ -84,3 +84,11 @@ def test_a_fixed_size_backbone_asked_for_another_size_names_its_size(tmp_path: P
     assert main([str(checkpoint), *FAST]) == 0  # its own size by default
     report = json.loads((tmp_path / "mlp" / "evaluation" / "evaluation.json").read_text())
     assert report["settings"]["robots"] == [4] and not report["missing"]
+
+
+def test_help_says_how_earlier_evaluations_are_kept() -> None:
+    from lemurs.evaluate import build_parser
+
+    text = " ".join(build_parser().format_help().split())
+    assert "never overwrites an earlier one" in text and "evaluation-2" in text and "--overwrite" in text
+    assert "or a run directory" in text
