@@ -25,6 +25,8 @@ from lemurs.plotting import plot_trajectories  # noqa: I001 - selects the Agg ba
 
 import matplotlib.pyplot as plt  # noqa: E402
 
+from lemurs.panel_views import Limits, clip_to_view, out_of_view, panel_limits  # noqa: E402
+
 PathLike = str | os.PathLike
 
 
@@ -47,15 +49,19 @@ def _colour(robots: int, robot: int) -> Any:
     return plt.get_cmap("turbo")(robot / max(1, robots - 1))
 
 
-def _limits(arrays: Sequence[np.ndarray], margin: float = 0.08) -> tuple[tuple[float, float], tuple[float, float]]:
-    """Common square-ish x and y limits of the finite positions of ``arrays`` ``[..., >= 2]``."""
-    points = np.concatenate([a[..., :2].reshape(-1, 2) for a in arrays])
-    points = points[np.isfinite(points).all(axis=1)]
-    if points.size == 0:
-        return (-1.0, 1.0), (-1.0, 1.0)
-    low, high = points.min(axis=0), points.max(axis=0)
-    centre, half = (low + high) / 2, max(float((high - low).max()) / 2, 0.5) * (1 + margin)
-    return (centre[0] - half, centre[0] + half), (centre[1] - half, centre[1] + half)
+def _mark_out_of_view(ax: Any, trajectory: np.ndarray, limits: Limits) -> int:
+    """Triangles on the edge for robots that end out of view, and a note; returns their count."""
+    robots = trajectory.shape[1]
+    outside = out_of_view(trajectory[-1], limits)
+    if not outside.any():
+        return 0
+    edge = clip_to_view(trajectory[-1], limits)
+    for robot in np.flatnonzero(outside):
+        ax.plot(edge[robot, 0], edge[robot, 1], "^", color=_colour(robots, robot), markersize=8, markeredgecolor="k")
+    count = int(outside.sum())
+    ax.text(0.02, 0.02, f"{count} robot{'s' if count > 1 else ''} out of view (triangles on the edge)", transform=ax.transAxes,
+            fontsize=8, color="crimson", va="bottom")
+    return count
 
 
 def _finish_team_axes(ax: Any, trajectory: np.ndarray, limits: tuple[tuple[float, float], tuple[float, float]]) -> None:
@@ -93,23 +99,39 @@ def plot_expert_and_learned(
 ) -> Path:
     """Expert (left) and learned (right) trajectories from the same start, as paper Fig. 2.
 
-    Both panels share equal, identical axes so that the paths compare at a glance.
+    Each panel has equal axes scaled to its own paths (:func:`panel_limits`), so a far-off
+    learned robot never shrinks the expert's picture; robots beyond a clipped learned view
+    are marked on its edge.
 
     Shapes:
         expert, learned: ``[samples, robots, 4]``; goal: ``[robots, 4]``
     """
-    expert, learned, goal = _numpy(expert), _numpy(learned), _numpy(goal)
-    _check_team(expert, goal, "expert")
-    _check_team(learned, goal, "learned")
-    limits = _limits([expert, learned, goal])
-    figure, axes = plt.subplots(1, 2, figsize=(11, 5.8), layout="constrained")
+    figure = expert_and_learned_figure(expert, learned, goal, expert_label=expert_label, learned_label=learned_label)
     try:
-        for ax, trajectory, label in ((axes[0], expert, expert_label), (axes[1], learned, learned_label)):
-            plot_trajectories(torch.from_numpy(trajectory), torch.from_numpy(goal), title=label, ax=ax)
-            _finish_team_axes(ax, trajectory, limits)
         return _save(figure, path, title, dpi)
     finally:
         plt.close(figure)
+
+
+def expert_and_learned_figure(
+    expert: Tensor | np.ndarray,
+    learned: Tensor | np.ndarray,
+    goal: Tensor | np.ndarray,
+    *,
+    expert_label: str = "expert",
+    learned_label: str = "learned",
+) -> Any:
+    """The open figure of :func:`plot_expert_and_learned` (the caller closes it)."""
+    expert, learned, goal = _numpy(expert), _numpy(learned), _numpy(goal)
+    _check_team(expert, goal, "expert")
+    _check_team(learned, goal, "learned")
+    limits = panel_limits(expert, learned, goal)
+    figure, axes = plt.subplots(1, 2, figsize=(11, 5.8), layout="constrained")
+    for ax, trajectory, label, view in zip(axes, (expert, learned), (expert_label, learned_label), limits):
+        plot_trajectories(torch.from_numpy(trajectory), torch.from_numpy(goal), title=label, ax=ax)
+        _finish_team_axes(ax, trajectory, view)
+        _mark_out_of_view(ax, trajectory, view)
+    return figure
 
 
 def plot_energy(
@@ -289,10 +311,12 @@ def animate_expert_and_learned(
     fps = min(25.0, max(2.0, len(frames) / duration)) if duration > 0 else 10.0
     robots = goal.shape[0]
     colours = [_colour(robots, robot) for robot in range(robots)]
-    limits = _limits([expert, learned, goal])
+    views = panel_limits(expert, learned, goal)
     figure, axes = plt.subplots(1, 2, figsize=(9, 4.8))
     artists = []
-    for ax, trajectory, label in ((axes[0], expert, "expert"), (axes[1], learned, "learned")):
+    for ax, trajectory, label, limits in zip(axes, (expert, learned), ("expert", "learned"), views):
+        if out_of_view(trajectory[:, :, :2].reshape(-1, 2), limits).any():
+            label = f"{label} (robots out of view drawn on the edge)"
         ax.scatter(goal[:, 0], goal[:, 1], marker="x", c=colours, s=40, linewidths=1.6, label="goal")
         trails = [ax.plot([], [], color=colours[r], linewidth=1.0, alpha=0.8)[0] for r in range(robots)]
         dots = ax.scatter(trajectory[0, :, 0], trajectory[0, :, 1], c=colours, s=28, zorder=3, label="robot")
@@ -332,10 +356,10 @@ def animate_expert_and_learned(
             artist.set_visible(True)
         with writer.saving(figure, str(path), dpi):
             for frame in frames:
-                for trajectory, trails, dots in artists:
+                for index, (trajectory, trails, dots) in enumerate(artists):
                     for robot, trail in enumerate(trails):
                         trail.set_data(trajectory[: frame + 1, robot, 0], trajectory[: frame + 1, robot, 1])
-                    dots.set_offsets(trajectory[frame, :, :2])
+                    dots.set_offsets(clip_to_view(trajectory[frame], views[index]))
                 clock.set_text(f"t = {frame * step:.2f} s")
                 writer.grab_frame()
     finally:
@@ -441,6 +465,8 @@ __all__ = [
     "attention_snapshot",
     "plot_attention",
     "plot_energy",
+    "expert_and_learned_figure",
+    "panel_limits",
     "plot_expert_and_learned",
     "plot_scalability",
 ]

@@ -34,6 +34,12 @@ after that update; ``untrained_val_loss`` (the validation loss before any update
 windows) sits in row 0. A resume keeps the rows before the checkpoint's step and re-logs the
 rest, so the step column stays continuous (the file as it was is kept beside it).
 
+A resume never loses what the run recorded (:mod:`lemurs.resume`): a run whose last checkpoint
+is already at ``max_steps`` is left exactly as it is (``lemurs fit`` says so and exits 0; raise
+``--trainer.max_steps`` to train further), a resumed summary keeps the lowest ``best_val_loss``,
+and ``--ckpt_path last`` with a ``--run_name`` that does not exist is an error naming the runs
+that do.
+
 ``lemurs validate`` / ``lemurs test --ckpt_path CKPT`` (a file, or ``last`` / ``best`` with
 ``--run_name``) evaluate a checkpoint on the same evaluation windows; the checkpoint's model and
 task win over the config (as in LightningCLI), and its training run's data options fill in the
@@ -72,6 +78,8 @@ from torch import Tensor
 
 from lemurs.backbones import BACKBONES
 from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
+from lemurs.fit_help import LemursArgumentParser, explain_parse_error, parser_options
+from lemurs.resume import RunAlreadyFinished, existing_runs, keep_recorded, refuse_finished_run
 from lemurs.head import PortHamiltonianPolicy, create_policy
 from lemurs.losses import LOSSES, window_loss
 from lemurs.loggers import (
@@ -87,6 +95,7 @@ from lemurs.tasks import TASKS
 
 __all__ = [
     "ConfigError",
+    "RunAlreadyFinished",
     "LemursCLI",
     "LemursModule",
     "RunRecorder",
@@ -617,8 +626,8 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
     """The run directory of ``lemurs fit`` (the contract in the module docstring).
 
     * ``ckpt_path="last"``: resume ``run_root/run_name`` from ``checkpoints/last.ckpt``; with
-      no checkpoint there yet, start it over from step 0 in the same directory (or in a new
-      one if it does not exist).
+      no checkpoint there yet, start it over from step 0 in the same directory; a run that
+      does not exist is a :class:`ConfigError` naming the runs of ``run_root``.
     * ``ckpt_path`` a file inside ``run_root/run_name``: resume that directory from it.
     * another file: a new directory, training continuing from that checkpoint's state.
     * ``None``: a new directory; an existing one gets a ``-2``, ``-3``, … suffix.
@@ -632,8 +641,10 @@ def resolve_fit_run(run_root: str | os.PathLike, run_name: str, ckpt_path: str |
         if base.is_dir():
             warnings.warn(f"--ckpt_path last: {last} does not exist; restarting {base} from step 0", stacklevel=2)
             return RunDirectory(base, None, 0, True, _free_config_name(base))
-        warnings.warn(f"--ckpt_path last: {base} does not exist; starting a new run there", stacklevel=2)
-        return RunDirectory(claim_run_directory(run_root, run_name))
+        raise ConfigError(
+            f"--ckpt_path last: there is no run {run_name!r} in {str(run_root)!r} to resume; "
+            f"{existing_runs(run_root, run_name, CHECKPOINT_DIR)} (leave out --ckpt_path to start a new run)"
+        )
     if ckpt_path is not None:
         if ckpt_path in {"best", "hpc", "registry"}:
             raise ConfigError(f"lemurs fit: --ckpt_path {ckpt_path!r} is not supported; give 'last' or a checkpoint file")
@@ -703,6 +714,7 @@ class LemursCLI(LightningCLI):
             model_class=LemursModule,
             datamodule_class=datamodule_class or _default_datamodule_class(),
             save_config_callback=RunConfigCallback,
+            parser_class=LemursArgumentParser,
             trainer_defaults={"inference_mode": False},
             seed_everything_default=0,
             parser_kwargs={**no_exit, "fit": dict(no_exit), "validate": dict(no_exit), "test": dict(no_exit)},
@@ -752,15 +764,25 @@ class LemursCLI(LightningCLI):
     def _parse_ckpt_path(self) -> None:
         """Checkpoints are resolved against the run directory in :meth:`before_instantiate_classes`."""
 
+    def _set_seed(self) -> None:
+        """Seeding waits until the config is validated (no "Seed set" line before an error)."""
+        config = self.config[self.subcommand]
+        if config.get("seed_everything") is True:  # a random seed, chosen now: it names the run
+            config.seed_everything = int(torch.randint(0, 2**31 - 1, (1,)).item())
+
     # -- before anything is built ----------------------------------------------------------
     def before_instantiate_classes(self) -> None:
         subcommand = self.subcommand
         config = self.config[subcommand]
+        if getattr(self, "_check_only", False):
+            self._validate(config)
+            raise ArgumentsChecked()
         if subcommand == "fit":
             config = self._prepare_fit(config)
         else:
             config = self._prepare_evaluation(subcommand, config)
         self.config[subcommand] = config
+        super()._set_seed()
 
     def _validate(self, config: Namespace) -> None:
         """Registry names, the Trainer's autograd and a dry run of the policy, before any data."""
@@ -866,6 +888,7 @@ class LemursCLI(LightningCLI):
                 run = RunDirectory(base, None if ckpt is None else Path(ckpt).expanduser().resolve())
         else:
             run = resolve_fit_run(config.run_root, run_name, ckpt)
+            refuse_finished_run(run, config.trainer.get("max_steps"), SUMMARY_FILE)
         if run.checkpoint is not None and run.checkpoint != applied:
             config = self._apply_checkpoint_config(config, run.checkpoint)
             self._validate(config)
@@ -1094,6 +1117,8 @@ class LemursCLI(LightningCLI):
             "error": self._error_message(error) or ("interrupted" if trainer.interrupted else None),
             "run_dir": str(run.path.resolve()),
         }
+        if run.resumed:
+            summary = keep_recorded(summary, run.path / SUMMARY_FILE)
         _write_json(run.path / SUMMARY_FILE, summary)
         return summary
 
@@ -1161,13 +1186,20 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
             warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)")
             LemursCLI.__init__(cli, args=arguments, datamodule_class=datamodule_class)
     except ArgumentError as error:
-        raise ConfigError(str(error)) from None
+        parser = getattr(cli, "parser", None)
+        subcommand = arguments[0] if isinstance(arguments, list) and arguments else None
+        options = parser_options(parser, subcommand) if parser is not None else []
+        raise ConfigError(explain_parse_error(str(error), options)) from None
     except Exception as error:
         return cli, error
     finally:
         if hasattr(cli, "_exported_environment"):
             cli._clear_environment()
     return cli, None
+
+
+class ArgumentsChecked(Exception):
+    """Stops a check-only CLI once its config is validated (:mod:`lemurs.fit_check`)."""
 
 
 def run(argv: Any, datamodule_class: type | None = None) -> LemursCLI:
@@ -1200,6 +1232,8 @@ def fit(argv_or_config: Any, *, raise_on_failure: bool = True, datamodule_class:
         summary = fit(["--config", "configs/quickstart.yaml", "--trainer.max_steps", "100"])
     """
     cli, error = _start(_as_arguments(argv_or_config, "fit"), datamodule_class)
+    if isinstance(error, RunAlreadyFinished):
+        return error.summary
     if error is not None and (raise_on_failure or cli.summary is None):
         raise error
     assert cli.summary is not None
@@ -1213,10 +1247,12 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
     try:
         cli, error = _start(arguments, None)
     except ConfigError as config_error:
-        print(f"{prog}: error: {config_error}", file=sys.stderr)
-        print(f"{prog}: see '{prog} --help' for the options", file=sys.stderr)
+        print(f"{prog}: error: {config_error} (see '{prog} --help')", file=sys.stderr)
         return 2
     if error is None:
+        return 0
+    if isinstance(error, RunAlreadyFinished):
+        print(f"{prog}: {error}", file=sys.stderr)
         return 0
     if isinstance(error, ConfigError):
         print(f"{prog}: error: {error}", file=sys.stderr)
