@@ -109,6 +109,11 @@ class PortHamiltonianPolicy(nn.Module):
         adjoint: integrate gradients with ``odeint_adjoint`` instead of backpropagating
             through the solver (note: with Euler this is not the discrete gradient).
         norm_offset: δ of the smoothed norms in the H tokens.
+        token_scale: ``None`` (default) the backbones read the tokens as they are; a length
+            ``c`` (metres) squashes every token the three backbones read to
+            ``X / sqrt(1 + ‖X‖²/c²)`` (direction kept, size at most ``c``), so a team far larger
+            than the training one feeds them no larger inputs than they were trained on. The
+            energy's quadratic features and anchors stay unsquashed.
     """
 
     def __init__(
@@ -126,6 +131,7 @@ class PortHamiltonianPolicy(nn.Module):
         atol: float = 1e-7,
         structure: str = "matched",
         anchor: str | None = None,
+        token_scale: float | None = None,
     ) -> None:
         super().__init__()
         self.task = task
@@ -147,6 +153,9 @@ class PortHamiltonianPolicy(nn.Module):
         self.solver = _check_choice("solver", solver, SOLVERS)
         self.adjoint = adjoint
         self.norm_offset = norm_offset
+        if token_scale is not None and not token_scale > 0:
+            raise ValueError(f"token_scale must be a positive length or None, got {token_scale!r}")
+        self.token_scale = None if token_scale is None else float(token_scale)
         self.rtol, self.atol = rtol, atol
         j_width = 1 if self.j_form == "gyrator" else R_WIDTH
         common = dict(team_size=task.num_robots, **self.backbone_options)
@@ -181,6 +190,7 @@ class PortHamiltonianPolicy(nn.Module):
             "solver": self.solver,
             "adjoint": self.adjoint,
             "norm_offset": self.norm_offset,
+            "token_scale": self.token_scale,
         }
 
     def num_parameters(self) -> int:
@@ -251,9 +261,14 @@ class PortHamiltonianPolicy(nn.Module):
         relative = relative_from_members(member_state, member_goal, mask)
         rj = TokenSet(relative, mask, member, weight, batch, robots)
         if not self.matched:
-            return rj, paper_energy_tokens(rj, self.norm_offset)
-        anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
-        return rj, matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset)
+            energy = paper_energy_tokens(rj, self.norm_offset)
+        else:
+            anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
+            energy = matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset)
+        if self.token_scale is not None:
+            rj = rj.with_features(_squash(rj.features, self.token_scale))
+            energy.tokens = energy.tokens.with_features(_squash(energy.tokens.features, self.token_scale))
+        return rj, energy
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:
         if state.dim() != 3 or state.shape[-1] != STATE:
@@ -440,6 +455,11 @@ class PortHamiltonianPolicy(nn.Module):
     def forward(self, state: Tensor, goal: Tensor) -> Tensor:
         """Same as :meth:`control`."""
         return self.control(state, goal)
+
+
+def _squash(features: Tensor, scale: float) -> Tensor:
+    """``X / sqrt(1 + ‖X‖²/c²)`` per token (``[N, S, F]``): direction kept, norm below ``c``."""
+    return features * torch.rsqrt(1.0 + features.pow(2).sum(-1, keepdim=True) / scale**2)
 
 
 class ClosedLoop(nn.Module):

@@ -180,6 +180,7 @@ class LemursModule(pl.LightningModule):
             ``"paper"`` (the paper's head, spec §3).
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
+        token_scale: squash the backbones' input tokens to at most this length (``None``: off).
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods.
         dynamics: ``"robots"`` (``ṗ = v, v̇ = u``) or ``"desired"`` (``ẋ = (J − R)∇H``).
@@ -222,6 +223,7 @@ class LemursModule(pl.LightningModule):
         backbone_options: Optional[dict[str, Any]] = None,
         structure: Literal["matched", "paper"] = "matched",
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
+        token_scale: Optional[PositiveFloat] = None,
         j_form: Optional[Literal["gyrator", "general"]] = None,
         hops: PositiveInt = 1,
         dynamics: Literal["robots", "desired"] = "robots",
@@ -252,6 +254,7 @@ class LemursModule(pl.LightningModule):
             backbone_options=dict(backbone_options or {}),
             structure=structure,
             anchor=anchor,
+            token_scale=token_scale,
             j_form=j_form,
             hops=int(hops),
             dynamics=dynamics,

@@ -2,7 +2,8 @@
 # fixed swapping with the quickstart protocol (configs/quickstart.yaml: 2 000 steps, batches of
 # 50 windows, lr 1e-2), one seed, best checkpoint chosen by the closed-loop validation:
 #   paper head | matched head with each anchor | + mixed team sizes | + expert relabelling |
-#   both | a window-length curriculum | the goal-relative loss, alone and with mixed sizes.
+#   both | a window-length curriculum | the goal-relative loss, alone and with mixed sizes |
+#   squashed backbone inputs (model.token_scale), alone and with mixed sizes.
 #
 #   lemurs sweep configs/sweeps/closed_loop_levers.yaml
 #   lemurs bench closed-loop --sweep sweeps/closed_loop_levers --robots 4 12 64 --trials 10
@@ -19,6 +20,8 @@ runs:
   - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {data.window: 25, model.window_curriculum: [5, 10, 25]}}
   - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.loss: goal_relative}}
   - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.loss: goal_relative, data.mixed_robots: [8, 16]}}
+  - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.token_scale: 4.0, data.mixed_robots: [8, 16]}}
+  - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.token_scale: 4.0}}
 overrides:
   model.closed_loop_robots: [4, 12]
   trainer.enable_progress_bar: false
