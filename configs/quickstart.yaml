@@ -1,15 +1,19 @@
 # Quickstart: LEMURS (self-attention) on fixed swapping with n = 4, sized for a 2-core CPU.
 #   lemurs fit --config configs/quickstart.yaml
 # Smaller batches (50 windows), a new batch every step and a 10x larger learning rate than the
-# paper protocol (configs/experiments/fixed_swapping-self_attention.yaml) bring the validation
-# loss more than an order of magnitude below the untrained policy's in 2 000 steps, a few
-# minutes on a 2-core CPU (summary.json: untrained_val_loss, best_val_loss, wall_time_s).
+# paper protocol (configs/experiments/fixed_swapping-self_attention.yaml), 2 000 steps, a few
+# minutes on a 2-core CPU. The recipe is the best combination measured in closed loop
+# (configs/sweeps/closed_loop_levers.yaml, docs/results.md): the matched head with its
+# potential anchored at the goals, batches that mix teams of 8 and 16 robots into the n = 4
+# windows, and the best checkpoint chosen by the final distance to the goals after 10 s at
+# n = 4 and 12 (val_final_distance), not by the 5-sample window loss.
 seed_everything: 0
 run_root: runs
 run_name: null               # default fixed_swapping-self_attention-s0 (-2, -3, ... if taken)
 wandb_mode: null             # offline unless WANDB_MODE or --wandb_mode say otherwise
 wandb_project: lemurs
 checkpoint_every: 100
+best_by: closed_loop         # best.ckpt: the lowest val_final_distance
 trainer:
   max_steps: 2000
   max_epochs: -1
@@ -24,12 +28,17 @@ trainer:
 model:
   backbone: self_attention
   backbone_options: null
+  structure: matched         # the executed closed loop is port-Hamiltonian (spec §3.1)
+  anchor: deviation          # U = 0 and u = 0 with every robot on its goal
   j_form: null
   hops: 1
   dynamics: robots
   solver: euler
   adjoint: false
   lr: 0.01
+  loss: window
+  closed_loop_robots: [4, 12]  # the closed-loop validation: 10 trials of 10 s per size
+  closed_loop_trials: 10
 data:
   task: fixed_swapping
   robots: 4
@@ -44,4 +53,5 @@ data:
   resample_every: 1          # a new random batch of windows every step
   eval_windows: 200
   eval_seed: 1234
+  mixed_robots: [8, 16]      # teams of 8 and 16 robots in every training batch
   cache_dir: null
