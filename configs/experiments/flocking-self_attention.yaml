@@ -1,6 +1,10 @@
 # Paper protocol (Sec. Results, spec §4): flocking with the LEMURS: the paper's self-attention encoder (2208 parameters at any n).
 #   lemurs fit --config configs/base.yaml --config configs/experiments/flocking-self_attention.yaml --seed_everything 0
-# (seeds 0, 1, 2 for the comparison). J form: the backbone's default.
+# (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
+# measured in closed loop (docs/results.md): the matched head, teams of 8 and 16 robots mixed
+# into every batch, the best checkpoint chosen by the final distance after 10 s at n = 4 and 12.
+# The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
+# adding --data.mixed_robots '[]'.
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
   val_check_interval: 500
@@ -11,6 +15,9 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
+  structure: matched
+  anchor: deviation
+  closed_loop_robots: [4, 12]
 data:
   task: flocking
   variant: release
@@ -22,3 +29,4 @@ data:
   window_stride: null
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
+  mixed_robots: [8, 16]

@@ -16,6 +16,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
+  data.mixed_robots: []      # one team size per run: the study's axis is the training n
   trainer.max_steps: 300
   trainer.val_check_interval: 100
   trainer.enable_progress_bar: false

@@ -21,5 +21,6 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
+  data.mixed_robots: []      # one team size per run: the study's axis is the training n
   trainer.max_steps: 10000            # the paper's 10 000 "epochs" are optimizer steps
   trainer.enable_progress_bar: false  # each run's log stays readable; the sweep shows progress

@@ -18,6 +18,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
+  data.mixed_robots: []      # one team size per run: the study's axis is the training n
   trainer.max_steps: 1500
   trainer.val_check_interval: 250
   trainer.enable_progress_bar: false
