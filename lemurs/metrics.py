@@ -187,9 +187,11 @@ def energy_nonincreasing_fraction(energy: Tensor, tolerance: float = DEFAULT_ENE
     """Fraction of the rollout's steps along which the learned energy ``H`` does not increase.
 
     Step ``t → t + 1`` counts as non-increasing when ``H(t+1) − H(t) ≤ tolerance · |H(t)|``
-    (a relative allowance for float32 round-off; 0 demands exact monotonicity). Along the
-    desired flow ``dH/dt = −∇Hᵀ R ∇H ≤ 0`` (spec §3); along the executed robot dynamics the
-    matching-condition residual and the Euler step can make it rise, which this shows.
+    (a relative allowance for float32 round-off; 0 demands exact monotonicity). With the
+    matched head the executed loop is the passive flow, ``dH/dt = −vᵀ R_vv v ≤ 0`` in continuous
+    time, and only the Euler step can make H rise (spec §3.1); with the paper's head
+    ``dH/dt ≤ 0`` holds along the desired flow only, and the matching residual lets H rise
+    along what the robots execute, which this shows.
     A non-finite energy counts as an increase.
 
     Shapes:
