@@ -1,12 +1,19 @@
 #!/usr/bin/env bash
-# The paper study on one 2-core CPU (docs/results.md): the comparison of the four paper
-# backbones on the three tasks (3 seeds) and the scalability study (self-attention trained with
-# n = 4, 8, 16, 5 seeds; tested on n = 4 ... 64). Both sweeps resume where they stopped.
+# The studies behind docs/results.md on one 2-core CPU: the closed-loop levers and the default
+# recipe on the three tasks (3 seeds, tested at n = 4, 12, 64 against the targets; the pretrained
+# examples come from it), the comparison of the four paper backbones on the three tasks
+# (3 seeds) and the scalability study (self-attention trained with n = 4, 8, 16; tested on
+# n = 4 ... 64). Every sweep resumes where it stopped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 export WANDB_MODE="${WANDB_MODE:-offline}"
 lemurs=.venv/bin/lemurs
+$lemurs sweep configs/sweeps/closed_loop_levers.yaml --sweep-dir sweeps/closed_loop_levers
+$lemurs bench closed-loop --sweep sweeps/closed_loop_levers --json docs/results/closed_loop/levers.json
+$lemurs sweep configs/sweeps/closed_loop_cpu.yaml --sweep-dir sweeps/closed_loop_cpu
+$lemurs bench closed-loop --sweep sweeps/closed_loop_cpu --json docs/results/closed_loop/default-recipe.json
+.venv/bin/python scripts/export_pretrained.py sweeps/closed_loop_cpu examples/pretrained
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
 $lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability
