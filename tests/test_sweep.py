@@ -688,10 +688,13 @@ def test_paper_comparison_exports_as_a_36_point_grid(tmp_path, capsys):
     assert f"wandb sweep {target}" in capsys.readouterr().out
     document = yaml.safe_load(target.read_text())
     parameters = document["parameters"]
-    assert parameters["data.task"]["values"] == ["fixed_swapping", "time_varying_swapping", "flocking"]
-    assert parameters["model.backbone"]["values"] == ["self_attention", "mlp", "gnn", "gnnsa"]
+    # the self-attention experiment files carry the closed-loop recipe beyond their task and
+    # backbone, so each grid point names its file: one `config` value per (task, backbone)
+    files = parameters["config"]["values"]
+    expected = [f"{task}-{backbone}.yaml" for task in ("fixed_swapping", "time_varying_swapping", "flocking") for backbone in ("self_attention", "mlp", "gnn", "gnnsa")]
+    assert sorted(Path(str(f)).name for f in files) == sorted(expected)
     assert parameters["seed_everything"]["values"] == [0, 1, 2]
-    assert len(parameters) == 3
+    assert len(parameters) == 2 and len(files) * 3 == 36
     assert "--trainer.max_steps=10000" in document["command"]
     assert not (tmp_path / "s").exists()  # exporting runs nothing
 
