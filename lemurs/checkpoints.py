@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 
+from lemurs.files import atomic_torch_save
 from lemurs.head import PortHamiltonianPolicy, create_policy
 
 PREFIX = "policy."
@@ -70,7 +71,5 @@ def save_policy(policy: PortHamiltonianPolicy, path: str | os.PathLike, **metada
         "state_dict": {PREFIX + k: v.detach().cpu() for k, v in policy.state_dict().items()},
         "hyper_parameters": {"policy_config": policy.config, **metadata},
     }
-    temporary = path.with_suffix(path.suffix + ".tmp")
-    torch.save(payload, temporary)
-    os.replace(temporary, path)
+    atomic_torch_save(payload, path)
     return path

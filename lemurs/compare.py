@@ -42,7 +42,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import yaml
 
-from lemurs.sweep import atomic_write_text, load_index, read_summary
+from lemurs.files import atomic_write_text, atomic_write_with
+from lemurs.sweep import load_index, read_summary
 
 UNTRAINED_COLUMN = "untrained_val_loss"
 
@@ -332,11 +333,10 @@ def _plot(
     )
     figure.suptitle(title)
     figure.tight_layout(rect=(0, (0.2 * legend_rows + 0.05) / height, 1, 1))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.stem}.{os.getpid()}.tmp.png")
-    figure.savefig(temporary, dpi=120)
-    plt.close(figure)
-    os.replace(temporary, path)
+    try:
+        atomic_write_with(path, lambda temporary: figure.savefig(temporary, dpi=120))
+    finally:
+        plt.close(figure)
 
 
 def compare(

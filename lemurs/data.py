@@ -40,14 +40,14 @@ from torch import Tensor
 
 from lemurs.registry import UnknownNameError
 from lemurs.tasks import TASKS, Task, create_task
-from lemurs.tasks.common import check_positive_int, demonstration_metrics
+from lemurs.tasks.common import check_positive_int
+from lemurs.tasks.distances import demonstration_metrics
+from lemurs.tasks.redraw import MAX_REDRAWS, finite_expert_rollouts
 
 #: Bumped whenever the stored tensors or their meaning change (part of the cache key).
 FORMAT_VERSION = 1
 DATA_FILE = "demonstrations.pt"
 METADATA_FILE = "metadata.json"
-#: Trajectories containing NaN are redrawn at most this many times per split.
-MAX_REDRAWS = 100
 SPLITS = ("train", "evaluation")
 
 
@@ -183,34 +183,16 @@ def simulate_split(
     """Sample ``trajectories`` starts and simulate the expert for ``task.samples`` samples.
 
     Trajectories that contain NaN or inf (two robots exactly coincident) are redrawn from
-    fresh starts, at most :data:`MAX_REDRAWS` times.
+    fresh starts (:func:`lemurs.tasks.redraw.finite_expert_rollouts`, at most
+    :data:`MAX_REDRAWS` rounds, then a :class:`~lemurs.tasks.redraw.NonFiniteExpertError`).
 
     Returns:
         ``(trajectory [trajectories, samples, robots, 4], goal [trajectories, robots, 4],
         redrawn)`` where ``redrawn`` counts the replaced trajectories.
     """
-    sampler = task.sample_evaluation_initial if evaluation else task.sample_initial
-    steps = task.samples - 1
-    state, goal = sampler(trajectories, generator)
-    trajectory = task.simulate_expert(state, goal, steps, progress=progress)  # [K, L, n, 4]
-    bad = ~torch.isfinite(trajectory).all(dim=(0, 2, 3))
-    redrawn = 0
-    attempts = 0
-    while bool(bad.any()):
-        attempts += 1
-        if attempts > MAX_REDRAWS:
-            raise RuntimeError(
-                f"{task.name}: {int(bad.sum())} trajectories still contain NaN after {MAX_REDRAWS} redraws"
-            )
-        index = bad.nonzero().squeeze(1)
-        redrawn += index.numel()
-        new_state, new_goal = sampler(index.numel(), generator)
-        new_trajectory = task.simulate_expert(new_state, new_goal, steps)
-        trajectory[:, index] = new_trajectory
-        goal[index] = new_goal
-        still_bad = ~torch.isfinite(new_trajectory).all(dim=(0, 2, 3))
-        bad = torch.zeros_like(bad)
-        bad[index[still_bad]] = True
+    _, goal, trajectory, redrawn = finite_expert_rollouts(
+        task, trajectories, task.samples - 1, generator, evaluation=evaluation, progress=progress
+    )
     return trajectory.transpose(0, 1).contiguous(), goal, redrawn
 
 

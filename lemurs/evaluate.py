@@ -10,8 +10,8 @@ reported is what the robots execute. A paper-structure policy trained on the des
 (``dynamics: desired``) also gets that flow's final distance as an extra, labelled result
 (``desired_flow``). Both are batched over the trials and run under ``torch.no_grad``.
 
-Metrics per team size, mean ± std over the trials (see :mod:`lemurs.metrics` and
-:data:`METRICS`): test loss normalised by n, final distance to the goal (learned and
+Metrics per team size, mean ± std over the trials (see :mod:`lemurs.metrics` and the one
+table of them, :data:`lemurs.metric_table.METRIC_TABLE`): test loss normalised by n, final distance to the goal (learned and
 expert), goal reached within ``--goal-tolerance``, minimum inter-robot distance and close
 pairs below ``--collision-distance`` (learned and expert), the fraction of steps along which
 the learned energy H does not increase, and the mean matching-condition residual.
@@ -79,25 +79,25 @@ from lemurs.evaluation_inputs import (
     default_team_sizes,
     resolve_checkpoint,
 )
+from lemurs.files import atomic_write_text
 from lemurs.head import PortHamiltonianPolicy
+from lemurs import metric_table
+from lemurs.metric_table import TeamRollouts
 from lemurs.metrics import (
     DEFAULT_COLLISION_DISTANCE,
     DEFAULT_ENERGY_TOLERANCE,
     DEFAULT_GOAL_TOLERANCE,
     GOAL_REFERENCES,
-    energy_nonincreasing_fraction,
     final_goal_distance,
     finite_or_none,
-    goal_reached,
     policy_energy,
     policy_matching_error,
-    proximity,
     resolve_goal_reference,
     summarise,
-    trajectory_loss,
 )
 from lemurs.registry import UnknownNameError
 from lemurs.tasks import TASKS, Task
+from lemurs.tasks.redraw import finite_expert_rollouts
 
 DEFAULT_ROBOTS = (4, 8, 16, 32, 64)
 DEFAULT_PLOT_ROBOTS = (4, 12)
@@ -105,28 +105,6 @@ REPORT_JSON = "evaluation.json"
 REPORT_MARKDOWN = "evaluation.md"
 #: The matching residual is evaluated at every MATCHING_STRIDE-th sample (and the last).
 MATCHING_STRIDE = 5
-#: Redraws of a start whose expert trajectory is not finite (two robots exactly coincident).
-EXPERT_REDRAWS = 20
-
-#: Every per-trial metric of a team size, in table order, with its definition.
-METRICS: dict[str, str] = {
-    "loss_per_robot": "test loss / n: (1/K) Σ_{r=1..K} Σ_i ‖x_i(rT) − x̄_i(rT)‖² / n, learned vs expert (spec §4)",
-    "final_distance_learned": "mean over robots of ‖p_i(K) − p̄_i‖, learned rollout [m]",
-    "final_distance_expert": "mean over robots of ‖p_i(K) − p̄_i‖, expert rollout [m]",
-    "final_distance_max_learned": "max over robots of ‖p_i(K) − p̄_i‖, learned rollout [m]",
-    "final_distance_max_expert": "max over robots of ‖p_i(K) − p̄_i‖, expert rollout [m]",
-    "goal_reached_learned": "1 if the learned rollout ends at its goal (see goal_reference and goal_tolerance_m), else 0",
-    "goal_reached_expert": "1 if the expert rollout ends at its goal, else 0",
-    "min_distance_learned": "minimum distance between two robots over the learned rollout [m]",
-    "min_distance_expert": "minimum distance between two robots over the expert rollout [m]",
-    "close_pairs_learned": "robot pairs closer than collision_distance_m at least once, learned rollout",
-    "close_pairs_expert": "robot pairs closer than collision_distance_m at least once, expert rollout",
-    "energy_nonincreasing": "fraction of steps with H_θ(t+1) ≤ H_θ(t) (relative tolerance energy_tolerance), learned rollout",
-    "energy_final_ratio": "H_θ(x(K)) / H_θ(x(0)), learned rollout",
-    "matching_residual": "mean over robots and every 5th sample (and the last) of ‖[(J − R)∇H]_p − v‖, learned rollout [m/s]",
-    "diverged": "1 if the learned rollout left the finite numbers, else 0 (such trials are left out of the other statistics)",
-}
-
 
 @dataclass
 class TeamSizeEvaluation:
@@ -194,22 +172,14 @@ def expert_rollouts(task: Task, trials: int, steps: int, seed: int) -> tuple[Ten
     """Evaluation starts and goals of ``task`` (seeded) and the expert's rollouts from them.
 
     A start whose expert trajectory is not finite (two robots exactly coincident) is
-    redrawn, as the dataset generator does (spec §2.4).
+    redrawn by the dataset generator's policy (:func:`lemurs.tasks.redraw.finite_expert_rollouts`,
+    spec §2.4): a bounded number of rounds, then a clear error.
 
     Shapes:
         output: state, goal ``[trials, n, 4]``; expert ``[steps + 1, trials, n, 4]``
     """
     generator = torch.Generator().manual_seed(int(seed))
-    state, goal = task.sample_evaluation_initial(trials, generator)
-    expert = task.simulate_expert(state, goal, steps)
-    for _ in range(EXPERT_REDRAWS):
-        bad = ~torch.isfinite(expert).all(dim=(0, 2, 3))
-        if not bool(bad.any()):
-            break
-        count = int(bad.sum())
-        new_state, new_goal = task.sample_evaluation_initial(count, generator)
-        state[bad], goal[bad] = new_state, new_goal
-        expert[:, bad] = task.simulate_expert(new_state, new_goal, steps)
+    state, goal, expert, _ = finite_expert_rollouts(task, trials, steps, generator, evaluation=True)
     return state, goal, expert
 
 
@@ -237,7 +207,7 @@ def evaluate_team_size(
     Returns a :class:`TeamSizeEvaluation` whose ``record`` is the JSON entry of this size:
     ``{"robots", "status": "evaluated" | "skipped", "reason", "goal_reference", "metrics":
     {name: mean/std/min/max/count/total}, "trials": {name: [per-trial values]}, "timing_s"}``
-    (metric names and definitions: :data:`METRICS`).
+    (metric names and definitions: :data:`lemurs.metric_table.METRIC_TABLE`).
     """
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise EvaluationError(f"trials must be a positive integer, got {trials!r}")
@@ -274,39 +244,13 @@ def evaluate_team_size(
     phase("metrics")
     start = time.perf_counter()
     reference = resolve_goal_reference(goal_reference, goal)
-    diverged = ~torch.isfinite(learned).all(dim=(0, 2, 3))
-    nan = torch.full((trials,), float("nan"))
-
-    def where_finite(values: Tensor) -> Tensor:
-        return torch.where(diverged, nan, values.to(nan.dtype))
-
-    loss = where_finite(trajectory_loss(learned, expert, per_robot=True))
-    final_learned, final_max_learned = final_goal_distance(learned, goal)
-    final_expert, final_max_expert = final_goal_distance(expert, goal)
-    min_learned, close_learned = proximity(learned, collision_distance)
-    min_expert, close_expert = proximity(expert, collision_distance)
     energy = policy_energy(policy, learned, goal)
     matching_index, matching = policy_matching_error(policy, learned, goal, stride=matching_stride)
-    with torch.no_grad():
-        start_energy = energy[0]
-        ratio = torch.where(start_energy > 0, energy[-1] / start_energy, nan)
-    per_trial = {
-        "loss_per_robot": loss,
-        "final_distance_learned": where_finite(final_learned),
-        "final_distance_expert": final_expert,
-        "final_distance_max_learned": where_finite(final_max_learned),
-        "final_distance_max_expert": final_max_expert,
-        "goal_reached_learned": goal_reached(learned, goal, goal_tolerance, reference).double(),
-        "goal_reached_expert": goal_reached(expert, goal, goal_tolerance, reference).double(),
-        "min_distance_learned": where_finite(min_learned),
-        "min_distance_expert": min_expert,
-        "close_pairs_learned": where_finite(close_learned),
-        "close_pairs_expert": close_expert.double(),
-        "energy_nonincreasing": where_finite(energy_nonincreasing_fraction(energy, energy_tolerance)),
-        "energy_final_ratio": where_finite(ratio),
-        "matching_residual": where_finite(matching.mean(dim=(0, 2))),
-        "diverged": diverged.double(),
-    }
+    rollouts = TeamRollouts(
+        learned, expert, goal, energy, matching, collision_distance, goal_tolerance, reference, energy_tolerance
+    )
+    per_trial = metric_table.per_trial(rollouts)
+    nan = torch.full((trials,), float("nan"))
     timing["metrics"] = time.perf_counter() - start
     record = {
         "robots": robots,
@@ -342,12 +286,6 @@ def _jsonable(value: Any) -> Any:
     if isinstance(value, Tensor) and value.numel() == 1:
         return _jsonable(value.item())
     return repr(value)
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text(text)
-    os.replace(temporary, path)
 
 
 def _check_sizes(values: Sequence[int], what: str) -> list[int]:
@@ -530,7 +468,7 @@ def evaluate(
             "structure": policy.structure,
             "solver": policy.solver,
         },
-        "definitions": dict(METRICS),
+        "definitions": metric_table.definitions(),
         "team_sizes": records,
         "missing": {str(r["robots"]): r["reason"] for r in records if r["status"] != "evaluated"},
         "notes": notes,
@@ -549,8 +487,8 @@ def evaluate(
         report["wall_time_s"] = round(time.perf_counter() - began, 3)
         report["files"]["json"] = REPORT_JSON
         report["files"]["markdown"] = REPORT_MARKDOWN
-        _atomic_write(out_dir / REPORT_MARKDOWN, format_markdown(report))
-        _atomic_write(out_dir / REPORT_JSON, json.dumps(_jsonable(report), indent=2) + "\n")
+        atomic_write_text(out_dir / REPORT_MARKDOWN, format_markdown(report))
+        atomic_write_text(out_dir / REPORT_JSON, json.dumps(_jsonable(report), indent=2) + "\n")
     else:
         report["wall_time_s"] = round(time.perf_counter() - began, 3)
     return _jsonable(report)
@@ -637,23 +575,6 @@ def _pictures(
 # Markdown
 # ---------------------------------------------------------------------------------------
 
-#: Table columns: (header, metric, format) with format "float", "percent" or "count".
-TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
-    ("loss / n", "loss_per_robot", "float"),
-    ("final dist. learned [m]", "final_distance_learned", "float"),
-    ("final dist. expert [m]", "final_distance_expert", "float"),
-    ("goal reached learned", "goal_reached_learned", "percent"),
-    ("goal reached expert", "goal_reached_expert", "percent"),
-    ("min dist. learned [m]", "min_distance_learned", "float"),
-    ("min dist. expert [m]", "min_distance_expert", "float"),
-    ("close pairs learned", "close_pairs_learned", "count"),
-    ("close pairs expert", "close_pairs_expert", "count"),
-    ("H non-increasing", "energy_nonincreasing", "percent"),
-    ("matching residual [m/s]", "matching_residual", "float"),
-    ("diverged", "diverged", "diverged"),
-)
-
-
 def format_cell(summary: dict[str, Any] | None, kind: str) -> str:
     """``mean ± std`` of a :func:`lemurs.metrics.summarise` dict (``–`` when nothing is finite)."""
     if not summary or summary.get("mean") is None:
@@ -674,11 +595,12 @@ def evaluation_rows(report: dict[str, Any]) -> list[dict[str, str]]:
     rows = []
     for record in report["team_sizes"]:
         row = {"n": str(record["robots"])}
+        columns = metric_table.table_columns()
         if record["status"] != "evaluated":
-            for header, _, _ in TABLE_COLUMNS:
-                row[header] = "skipped" if header == TABLE_COLUMNS[0][0] else ""
+            for header, _, _ in columns:
+                row[header] = "skipped" if header == columns[0][0] else ""
         else:
-            for header, metric, kind in TABLE_COLUMNS:
+            for header, metric, kind in columns:
                 row[header] = format_cell(record["metrics"].get(metric), kind)
         rows.append(row)
     return rows

@@ -17,7 +17,6 @@ Both write into the run's own directory (``run_root/run_name``, see :mod:`lemurs
 from __future__ import annotations
 
 import csv
-import math
 import os
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -28,6 +27,8 @@ from lightning.pytorch.loggers import CSVLogger, WandbLogger
 from lightning.pytorch.loggers.csv_logs import ExperimentWriter
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch import Tensor
+
+from lemurs.files import atomic_open
 
 METRICS_FILE = "metrics.csv"
 WANDB_MODES = ("offline", "online", "disabled")
@@ -62,12 +63,10 @@ def _step_of(row: Mapping[str, str]) -> int | None:
 
 
 def _write_rows_atomically(path: Path, header: Sequence[str], rows: Sequence[Mapping[str, Any]]) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    with open(temporary, "w", newline="") as handle:
+    with atomic_open(path, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=list(header))
         writer.writeheader()
         writer.writerows(rows)
-    os.replace(temporary, path)
 
 
 class StepRowWriter(ExperimentWriter):
@@ -257,11 +256,3 @@ def wandb_run_id(logger: WandbLogger) -> str | None:
     experiment = getattr(logger, "_experiment", None)
     run_id = getattr(experiment, "id", None)
     return run_id if isinstance(run_id, str) and run_id else None
-
-
-def finite_or_none(value: Any) -> float | None:
-    """A float for JSON summaries: ``None`` for missing, NaN or infinite values."""
-    if value is None:
-        return None
-    value = float(_as_number(value))
-    return value if math.isfinite(value) else None

@@ -21,6 +21,8 @@ from typing import Any, Callable, Sequence
 import torch
 from torch import Tensor
 
+from lemurs.tasks.distances import closest_approach
+
 #: Default distance (m) below which two robots count as a close pair ("collision").
 #: The robots are points; 0.1 m is a safety margin of the order of a small robot's radius.
 DEFAULT_COLLISION_DISTANCE = 0.1
@@ -146,9 +148,11 @@ def proximity(
       ``collision_distance`` (strictly) at least once during the rollout (a pair that
       approaches twice counts once).
 
-    Pairwise distances are formed for chunks of trials and time steps holding at most about
-    ``max_elements`` entries, so memory stays bounded for any horizon (and for large teams
-    up to ``n² ≤ max_elements``). A trial with a non-finite position gets a NaN minimum.
+    The one implementation is :func:`lemurs.tasks.distances.closest_approach` (its minimum
+    is the dataset metadata's :func:`~lemurs.tasks.distances.min_inter_robot_distance`): pair
+    distances are formed for chunks of trials and time steps holding about ``max_elements``
+    of them, so memory stays bounded for any horizon and team size. A trial with a NaN
+    position gets a NaN minimum.
 
     Shapes:
         trajectory: ``[samples, trials, robots, 4]``; output: ``([trials], [trials] long)``
@@ -156,31 +160,7 @@ def proximity(
     _check_trajectory(trajectory)
     if not (isinstance(collision_distance, (int, float)) and collision_distance >= 0):
         raise ValueError(f"collision distance must be a non-negative number of metres, got {collision_distance!r}")
-    samples, trials, robots, _ = trajectory.shape
-    minimum = trajectory.new_full((trials,), float("inf"))
-    pairs = torch.zeros(trials, dtype=torch.long, device=trajectory.device)
-    if robots < 2 or samples == 0:
-        return minimum, pairs
-    positions = trajectory[..., :2]
-    # keep each unordered pair once (i < j)
-    upper = torch.ones(robots, robots, dtype=torch.bool, device=trajectory.device).triu(diagonal=1)
-    threshold = float(collision_distance) ** 2
-    square = robots * robots
-    trial_chunk = max(1, min(trials, max_elements // square))
-    time_chunk = max(1, max_elements // (trial_chunk * square))
-    for b0 in range(0, trials, trial_chunk):
-        b1 = min(trials, b0 + trial_chunk)
-        best = minimum[b0:b1]
-        close = torch.zeros(b1 - b0, robots, robots, dtype=torch.bool, device=trajectory.device)
-        for t0 in range(0, samples, time_chunk):
-            chunk = positions[t0 : t0 + time_chunk, b0:b1]  # [t, b, n, 2]
-            squared = (chunk.unsqueeze(-2) - chunk.unsqueeze(-3)).pow(2).sum(-1)  # [t, b, n, n]
-            squared = squared.masked_fill(~upper, float("inf"))
-            best = torch.minimum(best, squared.amin(dim=(0, 2, 3)))  # NaN propagates
-            close |= (squared < threshold).any(dim=0)
-        minimum[b0:b1] = best
-        pairs[b0:b1] = close.sum(dim=(1, 2))
-    return minimum.sqrt(), pairs
+    return closest_approach(trajectory, float(collision_distance), max_elements)
 
 
 def energy_nonincreasing_fraction(energy: Tensor, tolerance: float = DEFAULT_ENERGY_TOLERANCE) -> Tensor:
@@ -314,7 +294,10 @@ def summarise(values: Tensor | Sequence[float]) -> dict[str, Any]:
     }
 
 
-def finite_or_none(value: float) -> float | None:
-    """``value`` as a float, or ``None`` when it is NaN or infinite (for strict JSON)."""
-    value = float(value)
+def finite_or_none(value: Any) -> float | None:
+    """``value`` (a number or a one-element tensor) as a float for strict JSON: ``None`` when
+    it is missing (``None``), NaN or infinite."""
+    if value is None:
+        return None
+    value = float(value.item() if isinstance(value, Tensor) else value)
     return value if math.isfinite(value) else None

@@ -42,24 +42,15 @@ from lemurs.evaluate import (
     DEFAULT_ROBOTS,
     REPORT_JSON,
     EvaluationError,
-    _atomic_write,
     _jsonable,
     evaluate,
     steps_for_horizon,
 )
+from lemurs.files import atomic_write_text
+from lemurs.metric_table import aggregated_metrics
 from lemurs.metrics import DEFAULT_COLLISION_DISTANCE, DEFAULT_GOAL_TOLERANCE, summarise
 
 OUTPUT_DIR = "scalability"
-#: Per-run metrics aggregated over seeds (the mean over trials of each).
-AGGREGATED = (
-    "loss_per_robot",
-    "final_distance_learned",
-    "final_distance_expert",
-    "goal_reached_learned",
-    "min_distance_learned",
-    "close_pairs_learned",
-    "energy_nonincreasing",
-)
 
 
 def _sweep_entries(sweep_dir: Path) -> list[dict[str, Any]]:
@@ -117,7 +108,8 @@ def _reusable(folder: Path, checkpoint: Path, settings: dict[str, Any]) -> dict[
 
 
 def _run_result(entry: dict[str, Any], report: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    """One run's numbers per team size: the trial means of :data:`AGGREGATED`."""
+    """One run's numbers per team size: the trial means of the aggregated metrics
+    (:func:`lemurs.metric_table.aggregated_metrics`)."""
     metadata = report.get("checkpoint_metadata") or {}
     seed = entry.get("seed", metadata.get("seed", metadata.get("seed_everything")))
     sizes = {}
@@ -125,7 +117,7 @@ def _run_result(entry: dict[str, Any], report: dict[str, Any], run_dir: Path) ->
         if record["status"] != "evaluated":
             continue
         metrics = record["metrics"]
-        values = {name: metrics.get(name, {}).get("mean") for name in AGGREGATED}
+        values = {name: metrics.get(name, {}).get("mean") for name in aggregated_metrics()}
         values["diverged_trials"] = round((metrics.get("diverged", {}).get("mean") or 0.0) * metrics.get("diverged", {}).get("total", 0))
         values["trials"] = metrics.get("diverged", {}).get("total")
         sizes[str(record["robots"])] = values
@@ -147,7 +139,8 @@ def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Mean ± std over runs (seeds) per (task, backbone, training n, evaluation n).
 
     Each row: ``task, backbone, train_robots, robots, runs, seeds, diverged_trials`` and
-    ``{metric}_mean`` / ``{metric}_std`` for :data:`AGGREGATED` (std over runs, sample
+    ``{metric}_mean`` / ``{metric}_std`` for each aggregated metric of
+    :data:`lemurs.metric_table.METRIC_TABLE` (std over runs, sample
     standard deviation; 0 for one run; runs whose trials all diverged are left out and
     counted in ``diverged_trials``).
     """
@@ -167,7 +160,7 @@ def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "seeds": " ".join(str(seed) for seed, _ in members),
             "diverged_trials": sum(values.get("diverged_trials") or 0 for _, values in members),
         }
-        for metric in AGGREGATED:
+        for metric in aggregated_metrics():
             summary = summarise([values.get(metric) if values.get(metric) is not None else float("nan") for _, values in members])
             row[f"{metric}_mean"] = summary["mean"]
             row[f"{metric}_std"] = summary["std"]
@@ -302,16 +295,16 @@ def scalability(
         files["plot"] = "scalability.png"
     result["files"] = files
     result["wall_time_s"] = round(time.perf_counter() - began, 3)
-    _atomic_write(out_dir / "scalability.csv", format_csv(rows))
-    _atomic_write(out_dir / "scalability.md", format_markdown(result))
-    _atomic_write(out_dir / "scalability.json", json.dumps(_jsonable(result), indent=2) + "\n")
+    atomic_write_text(out_dir / "scalability.csv", format_csv(rows))
+    atomic_write_text(out_dir / "scalability.md", format_markdown(result))
+    atomic_write_text(out_dir / "scalability.json", json.dumps(_jsonable(result), indent=2) + "\n")
     return _jsonable(result)
 
 
 def format_csv(rows: Sequence[dict[str, Any]]) -> str:
     """The aggregated rows as CSV (one line per task, backbone, training n and evaluation n)."""
     columns = ["task", "backbone", "train_robots", "robots", "runs", "seeds", "diverged_trials"]
-    for metric in AGGREGATED:
+    for metric in aggregated_metrics():
         columns += [f"{metric}_mean", f"{metric}_std"]
     buffer = io.StringIO()
     writer = csv.DictWriter(buffer, fieldnames=columns, extrasaction="ignore", lineterminator="\n")

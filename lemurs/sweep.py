@@ -79,7 +79,6 @@ import os
 import re
 import shlex
 import signal
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
@@ -88,6 +87,9 @@ from pathlib import Path
 from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import yaml
+
+from lemurs.files import atomic_write_text
+from lemurs.launch import LocalLauncher, execute_logged, materialise
 
 # --------------------------------------------------------------------------------------
 # The spec
@@ -604,18 +606,6 @@ def _now() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="seconds")
 
 
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and ``os.replace`` (readers never
-    see a half-written file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(temporary, "w", encoding="utf-8", newline="") as handle:
-        handle.write(text)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(temporary, path)
-
-
 def _json_default(value: Any) -> str:
     return str(value)  # paths and other plain values
 
@@ -733,135 +723,6 @@ def failure_reason(log: Path, limit: int = 300) -> str:
 # --------------------------------------------------------------------------------------
 # Launchers
 # --------------------------------------------------------------------------------------
-
-
-def _child_environment(threads: int, extra: Mapping[str, str] | None = None) -> dict[str, str]:
-    env = dict(os.environ)
-    env.update({"OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"})
-    env.update(extra or {})
-    return env
-
-
-def _materialise(command: Sequence[str]) -> list[str]:
-    return [sys.executable if part == "{python}" else part for part in command]
-
-
-def _terminate_group(process: subprocess.Popen, grace: float) -> None:
-    """SIGTERM the child's process group (it runs in its own session), SIGKILL after ``grace``."""
-    if process.poll() is not None:
-        return
-    with contextlib.suppress(ProcessLookupError, PermissionError):
-        os.killpg(process.pid, signal.SIGTERM)
-    try:
-        process.wait(timeout=grace)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError, PermissionError):
-            os.killpg(process.pid, signal.SIGKILL)
-        process.wait()
-
-
-def execute_logged(command: Sequence[str], log_path: str, env: Mapping[str, str], cwd: str | None, header: str) -> int:
-    """Run ``command`` with stdout and stderr appended to ``log_path``; its exit code.
-
-    This is the body of a Ray task (importable, so workers can run it). Cancelling the task
-    (a ``KeyboardInterrupt`` in the worker) stops the child's whole process group.
-    """
-    environment = dict(os.environ)
-    environment.update(env)
-    command = _materialise(command)
-    if cwd is not None and not os.path.isdir(cwd):
-        cwd = None
-    Path(log_path).parent.mkdir(parents=True, exist_ok=True)
-    with open(log_path, "a", encoding="utf-8") as log:
-        log.write(header)
-        log.flush()
-        process = subprocess.Popen(
-            command, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=environment, cwd=cwd, start_new_session=True
-        )
-        try:
-            # Poll rather than block in waitpid: Ray delivers a cancellation as an exception
-            # raised between bytecodes, which a blocking wait would never reach.
-            while process.poll() is None:
-                time.sleep(0.2)
-            return process.returncode
-        except BaseException:
-            log.write("\n# lemurs sweep: run stopped (sweep interrupted)\n")
-            log.flush()
-            deadline = time.monotonic() + 10.0
-            while process.poll() is None:  # finish stopping the run even if interrupted again
-                try:
-                    signal_ = signal.SIGTERM if time.monotonic() < deadline else signal.SIGKILL
-                    with contextlib.suppress(ProcessLookupError, PermissionError):
-                        os.killpg(process.pid, signal_)
-                    time.sleep(0.2)
-                except BaseException:
-                    continue
-            raise
-
-
-class LocalLauncher:
-    """``--jobs`` child processes at a time on this machine."""
-
-    def __init__(self, jobs: int, grace: float = 10.0) -> None:
-        self.jobs = max(1, jobs)
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-        self.threads = max(1, cores // self.jobs)
-        self.grace = grace
-        self._running: dict[str, tuple[subprocess.Popen, Any]] = {}
-
-    @property
-    def capacity(self) -> int:
-        return self.jobs - len(self._running)
-
-    def start(self, name: str, command: list[str], log_path: Path, header: str) -> None:
-        log = open(log_path, "a", encoding="utf-8")
-        log.write(header)
-        log.flush()
-        try:
-            process = subprocess.Popen(
-                _materialise(command),
-                stdout=log,
-                stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL,
-                env=_child_environment(self.threads),
-                start_new_session=True,  # Ctrl-C reaches the sweep only; it stops children itself
-            )
-        except OSError:
-            log.close()
-            raise
-        self._running[name] = (process, log)
-
-    def poll(self, timeout: float) -> list[tuple[str, int]]:
-        deadline = time.monotonic() + timeout
-        while True:
-            finished = []
-            for name, (process, log) in list(self._running.items()):
-                code = process.poll()
-                if code is not None:
-                    log.close()
-                    del self._running[name]
-                    finished.append((name, code))
-            if finished or time.monotonic() >= deadline or not self._running:
-                return finished
-            time.sleep(0.05)
-
-    def stop_all(self) -> list[str]:
-        names = list(self._running)
-        for process, log in self._running.values():  # SIGTERM all first, so they stop together
-            with contextlib.suppress(Exception):
-                log.write("\n# lemurs sweep: run stopped (sweep interrupted)\n")
-                log.flush()
-            if process.poll() is None:
-                with contextlib.suppress(ProcessLookupError, PermissionError):
-                    os.killpg(process.pid, signal.SIGTERM)
-        for name in names:
-            process, log = self._running.pop(name)
-            _terminate_group(process, self.grace)
-            log.close()
-        return names
-
-    def close(self) -> None:
-        self.stop_all()
 
 
 def _import_ray() -> Any:
@@ -1172,7 +1033,7 @@ def run_sweep(
         examples = ", ".join(plan.name for plan in plans[:4])
         raise SweepError(f"--only {' '.join(patterns)!r} matches none of the {len(plans)} runs (e.g. {examples})")
 
-    fit_command = _materialise(command if command is not None else DEFAULT_FIT_COMMAND)
+    fit_command = materialise(command if command is not None else DEFAULT_FIT_COMMAND)
     if dry_run:
         previous = _previous_runs(sweep_dir, keep_aside=False)
         entries, actions = _plan_entries(plans, sweep_dir, fit_command, selected, rerun_failed, previous)
@@ -1293,7 +1154,7 @@ def _print_plan(spec: SweepSpec, sweep_dir: Path, entries: list[dict[str, Any]],
     print(f"launcher {launcher}, jobs {jobs}; " + ", ".join(f"{_describe(a)}: {n}" for a, n in counts.items()))
     for number, entry in enumerate(entries, 1):
         print(f"[{number}/{len(entries)}] {entry['name']}: {_describe(entry['action'])}")
-        print("    " + shlex.join(_materialise(entry["command"])))
+        print("    " + shlex.join(materialise(entry["command"])))
 
 
 def _execute(
@@ -1436,7 +1297,7 @@ def _start(entry: dict[str, Any], action: str, engine: LocalLauncher | RayLaunch
     entry.update(status="running", started=_now(), finished=None, error=None, returncode=None, duration_s=None, metrics={})
     header = (
         f"# lemurs sweep: attempt {entry['attempts']} ({_describe(action)}) started {entry['started']}\n"
-        f"# {shlex.join(_materialise(entry['command']))}\n"
+        f"# {shlex.join(materialise(entry['command']))}\n"
     )
     try:
         engine.start(entry["name"], entry["command"], log, header)

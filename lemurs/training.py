@@ -78,15 +78,16 @@ from torch import Tensor
 
 from lemurs.backbones import BACKBONES
 from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
+from lemurs.files import atomic_write_text
 from lemurs.fit_help import LemursArgumentParser, explain_parse_error, parser_options
 from lemurs.resume import RunAlreadyFinished, existing_runs, keep_recorded, refuse_finished_run
 from lemurs.head import PortHamiltonianPolicy, create_policy
 from lemurs.losses import LOSSES, window_loss
+from lemurs.metrics import finite_or_none
 from lemurs.loggers import (
     RunCSVLogger,
     create_wandb_logger,
     finish_wandb,
-    finite_or_none,
     resolve_wandb_mode,
     wandb_run_id,
 )
@@ -1151,11 +1152,7 @@ class LemursCLI(LightningCLI):
 
 
 def _write_json(path: Path, payload: Mapping[str, Any]) -> None:
-    temporary = path.with_name(path.name + ".tmp")
-    with open(temporary, "w") as handle:
-        json.dump(payload, handle, indent=2)
-        handle.write("\n")
-    os.replace(temporary, path)
+    atomic_write_text(path, json.dumps(payload, indent=2) + "\n")
 
 
 # ---------------------------------------------------------------------------------------

@@ -19,7 +19,7 @@ from lemurs.metrics import (
     summarise,
     trajectory_loss,
 )
-from lemurs.tasks.common import min_inter_robot_distance
+from lemurs.tasks.distances import closest_approach, min_inter_robot_distance
 
 
 def team(positions: list[list[list[float]]]) -> torch.Tensor:
@@ -125,6 +125,35 @@ def test_proximity_in_chunks_matches_the_dense_computation() -> None:
     close = ((distance < 0.5) & upper).any(0).sum((1, 2))
     assert torch.equal(pairs, close)
     assert int(pairs.sum()) > 0
+
+
+def test_one_minimum_distance_by_hand_for_three_robots_over_two_samples() -> None:
+    positions = torch.tensor(
+        [
+            # sample 0: team 0 pairs at 5, 6, 5 m; team 1 pair {0, 1} at 0.5 m
+            [[[0.0, 0.0], [3.0, 4.0], [6.0, 0.0]], [[0.0, 0.0], [0.0, 0.5], [10.0, 0.0]]],
+            # sample 1: team 0 pairs at 1, 2, √5 m; team 1 pair {1, 2} at 0.25 m
+            [[[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]], [[0.0, 0.0], [2.0, 0.0], [2.0, 0.25]]],
+        ]
+    )
+    trajectory = torch.cat([positions, torch.zeros_like(positions)], dim=-1)  # [2, 2, 3, 4]
+    expected = torch.tensor([1.0, 0.25])
+    minimum, close = closest_approach(trajectory, 0.6)
+    assert torch.allclose(minimum, expected) and close.tolist() == [0, 2]
+    assert closest_approach(trajectory, 0.5)[1].tolist() == [0, 1]  # 0.5 m is not closer than 0.5 m
+    assert torch.allclose(min_inter_robot_distance(trajectory), expected)
+    learned_minimum, learned_close = proximity(trajectory, collision_distance=0.6, max_elements=3)  # one pair at a time
+    assert torch.allclose(learned_minimum, expected) and learned_close.tolist() == [0, 2]
+
+
+def test_the_evaluation_proximity_is_the_tasks_closest_approach(monkeypatch) -> None:
+    import lemurs.metrics
+
+    calls = []
+    monkeypatch.setattr(lemurs.metrics, "closest_approach", lambda *args: calls.append(args) or ("min", "pairs"))
+    trajectory = torch.zeros(2, 1, 3, 4)
+    assert proximity(trajectory, collision_distance=0.3, max_elements=7) == ("min", "pairs")
+    assert calls[0][0] is trajectory and calls[0][1:] == (0.3, 7)
 
 
 def test_proximity_of_a_diverged_trial_is_nan() -> None:

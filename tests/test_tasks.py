@@ -14,16 +14,15 @@ import torch
 
 from lemurs.registry import UnknownNameError
 from lemurs.tasks import Task, create_task, list_tasks
-from lemurs.tasks import common
+from lemurs.tasks import common, distances
 from lemurs.tasks.common import (
     Graph,
-    demonstration_metrics,
     disk_graph,
     disk_pairs,
-    min_inter_robot_distance,
     ring_graph,
     robot_dynamics,
 )
+from lemurs.tasks.distances import demonstration_metrics, min_inter_robot_distance
 
 TASKS = list_tasks()  # a task registered later is picked up by every task-parametrised test
 PAPER_TASKS = {"fixed_swapping", "time_varying_swapping", "flocking"}
@@ -549,7 +548,7 @@ def test_pruned_min_distance_equals_all_pairs_at_all_samples(name):
     task = create_task(name, robots=24)
     state, goal = task.sample_initial(6, torch.Generator().manual_seed(2))
     trajectory = task.simulate_expert(state, goal, 120)
-    exact = common._min_distance_all_frames(trajectory)
+    exact = distances._min_distance_all_frames(trajectory)
     assert torch.equal(min_inter_robot_distance(trajectory), exact)
     assert torch.equal(min_inter_robot_distance(trajectory, max_elements=500, stride=5), exact)  # pair chunks
     # a close encounter between two measured samples is found
@@ -558,6 +557,6 @@ def test_pruned_min_distance_equals_all_pairs_at_all_samples(name):
     walk[21, 1, 4, :2] = walk[21, 1, 7, :2] + torch.tensor([0.001, 0.0])  # sample 21 is not measured (stride 8)
     found = min_inter_robot_distance(walk)
     assert found[1].item() == pytest.approx(0.001, rel=1e-2)
-    assert torch.equal(found, common._min_distance_all_frames(walk))
+    assert torch.equal(found, distances._min_distance_all_frames(walk))
     walk[35, 2, 0, 1] = float("nan")  # NaN between measured samples still propagates
     assert torch.isnan(min_inter_robot_distance(walk)[2]) and not torch.isnan(min_inter_robot_distance(walk)[0])

@@ -1,0 +1,233 @@
+"""The table of evaluation metrics: a metric is added here, and only here.
+
+Every entry of :data:`METRIC_TABLE` names a per-trial metric of ``lemurs evaluate``, its
+definition (the report's ``definitions``), how it is computed from the rollouts of one team
+size, its column in ``evaluation.md`` (if any, with the cell format) and whether the
+scalability study averages it over seeds (:mod:`lemurs.scalability`). The evaluation, its
+markdown table and the scalability aggregation all read this table when they run, in its
+order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from lemurs.metrics import (
+    energy_nonincreasing_fraction,
+    final_goal_distance,
+    goal_reached,
+    proximity,
+    trajectory_loss,
+)
+
+#: Cell formats of the markdown table (see :func:`lemurs.evaluate.format_cell`).
+CELL_KINDS = ("float", "percent", "count", "diverged")
+
+
+@dataclass
+class TeamRollouts:
+    """What the metrics of one team size are computed from (``trials`` rollouts each).
+
+    Shapes:
+        learned, expert: ``[steps + 1, trials, n, 4]``; goal: ``[trials, n, 4]``;
+        energy: ``[steps + 1, trials]``; matching: ``[S, trials, n]``
+    """
+
+    learned: Tensor
+    expert: Tensor
+    goal: Tensor
+    energy: Tensor
+    matching: Tensor
+    collision_distance: float
+    goal_tolerance: float
+    goal_reference: str  # resolved: "robot" or "centroid"
+    energy_tolerance: float
+
+    @cached_property
+    def diverged(self) -> Tensor:
+        """Whether each learned rollout left the finite numbers, ``[trials]`` bool."""
+        return ~torch.isfinite(self.learned).all(dim=(0, 2, 3))
+
+    def where_finite(self, values: Tensor) -> Tensor:
+        """``values`` with NaN for the diverged trials (left out of the statistics)."""
+        nan = torch.full((self.learned.shape[1],), float("nan"))
+        return torch.where(self.diverged, nan, values.to(nan.dtype))
+
+    @cached_property
+    def final_learned(self) -> tuple[Tensor, Tensor]:
+        return final_goal_distance(self.learned, self.goal)
+
+    @cached_property
+    def final_expert(self) -> tuple[Tensor, Tensor]:
+        return final_goal_distance(self.expert, self.goal)
+
+    @cached_property
+    def proximity_learned(self) -> tuple[Tensor, Tensor]:
+        return proximity(self.learned, self.collision_distance)
+
+    @cached_property
+    def proximity_expert(self) -> tuple[Tensor, Tensor]:
+        return proximity(self.expert, self.collision_distance)
+
+    def reached(self, trajectory: Tensor) -> Tensor:
+        return goal_reached(trajectory, self.goal, self.goal_tolerance, self.goal_reference).double()
+
+    def energy_ratio(self) -> Tensor:
+        with torch.no_grad():
+            start = self.energy[0]
+            return torch.where(start > 0, self.energy[-1] / start, torch.full_like(start, float("nan")))
+
+
+@dataclass(frozen=True)
+class Metric:
+    """One per-trial metric: ``compute(rollouts) -> [trials]``; ``column``: its header in
+    ``evaluation.md`` (``None``: not in the table) with cell format ``kind``;
+    ``aggregated``: averaged over seeds by the scalability study."""
+
+    name: str
+    definition: str
+    compute: Callable[[TeamRollouts], Tensor]
+    column: str | None = None
+    kind: str = "float"
+    aggregated: bool = False
+
+    def __post_init__(self) -> None:
+        if self.kind not in CELL_KINDS:
+            raise ValueError(f"metric {self.name!r}: cell kind must be one of {', '.join(CELL_KINDS)}, got {self.kind!r}")
+
+
+def _residual(r: TeamRollouts) -> Tensor:
+    return r.where_finite(r.matching.mean(dim=(0, 2)))
+
+
+#: Every per-trial metric of a team size, in report and table order.
+METRIC_TABLE: list[Metric] = [
+    Metric(
+        "loss_per_robot",
+        "test loss / n: (1/K) Σ_{r=1..K} Σ_i ‖x_i(rT) − x̄_i(rT)‖² / n, learned vs expert (spec §4)",
+        lambda r: r.where_finite(trajectory_loss(r.learned, r.expert, per_robot=True)),
+        "loss / n",
+        aggregated=True,
+    ),
+    Metric(
+        "final_distance_learned",
+        "mean over robots of ‖p_i(K) − p̄_i‖, learned rollout [m]",
+        lambda r: r.where_finite(r.final_learned[0]),
+        "final dist. learned [m]",
+        aggregated=True,
+    ),
+    Metric(
+        "final_distance_expert",
+        "mean over robots of ‖p_i(K) − p̄_i‖, expert rollout [m]",
+        lambda r: r.final_expert[0],
+        "final dist. expert [m]",
+        aggregated=True,
+    ),
+    Metric(
+        "final_distance_max_learned",
+        "max over robots of ‖p_i(K) − p̄_i‖, learned rollout [m]",
+        lambda r: r.where_finite(r.final_learned[1]),
+    ),
+    Metric(
+        "final_distance_max_expert",
+        "max over robots of ‖p_i(K) − p̄_i‖, expert rollout [m]",
+        lambda r: r.final_expert[1],
+    ),
+    Metric(
+        "goal_reached_learned",
+        "1 if the learned rollout ends at its goal (see goal_reference and goal_tolerance_m), else 0",
+        lambda r: r.reached(r.learned),
+        "goal reached learned",
+        "percent",
+        aggregated=True,
+    ),
+    Metric(
+        "goal_reached_expert",
+        "1 if the expert rollout ends at its goal, else 0",
+        lambda r: r.reached(r.expert),
+        "goal reached expert",
+        "percent",
+    ),
+    Metric(
+        "min_distance_learned",
+        "minimum distance between two robots over the learned rollout [m]",
+        lambda r: r.where_finite(r.proximity_learned[0]),
+        "min dist. learned [m]",
+        aggregated=True,
+    ),
+    Metric(
+        "min_distance_expert",
+        "minimum distance between two robots over the expert rollout [m]",
+        lambda r: r.proximity_expert[0],
+        "min dist. expert [m]",
+    ),
+    Metric(
+        "close_pairs_learned",
+        "robot pairs closer than collision_distance_m at least once, learned rollout",
+        lambda r: r.where_finite(r.proximity_learned[1]),
+        "close pairs learned",
+        "count",
+        aggregated=True,
+    ),
+    Metric(
+        "close_pairs_expert",
+        "robot pairs closer than collision_distance_m at least once, expert rollout",
+        lambda r: r.proximity_expert[1].double(),
+        "close pairs expert",
+        "count",
+    ),
+    Metric(
+        "energy_nonincreasing",
+        "fraction of steps with H_θ(t+1) ≤ H_θ(t) (relative tolerance energy_tolerance), learned rollout",
+        lambda r: r.where_finite(energy_nonincreasing_fraction(r.energy, r.energy_tolerance)),
+        "H non-increasing",
+        "percent",
+        aggregated=True,
+    ),
+    Metric(
+        "energy_final_ratio",
+        "H_θ(x(K)) / H_θ(x(0)), learned rollout",
+        lambda r: r.where_finite(r.energy_ratio()),
+    ),
+    Metric(
+        "matching_residual",
+        "mean over robots and every 5th sample (and the last) of ‖[(J − R)∇H]_p − v‖, learned rollout [m/s]",
+        _residual,
+        "matching residual [m/s]",
+    ),
+    Metric(
+        "diverged",
+        "1 if the learned rollout left the finite numbers, else 0 (such trials are left out of the other statistics)",
+        lambda r: r.diverged.double(),
+        "diverged",
+        "diverged",
+    ),
+]
+
+
+def per_trial(rollouts: TeamRollouts) -> dict[str, Tensor]:
+    """Every metric of the table for one team size, ``{name: [trials]}`` in table order."""
+    return {metric.name: metric.compute(rollouts) for metric in METRIC_TABLE}
+
+
+def definitions() -> dict[str, str]:
+    """``{name: definition}`` of every metric (the report's ``definitions``)."""
+    return {metric.name: metric.definition for metric in METRIC_TABLE}
+
+
+def table_columns() -> tuple[tuple[str, str, str], ...]:
+    """The columns of ``evaluation.md``: ``(header, metric, kind)``."""
+    return tuple((metric.column, metric.name, metric.kind) for metric in METRIC_TABLE if metric.column is not None)
+
+
+def aggregated_metrics() -> tuple[str, ...]:
+    """The metrics the scalability study averages over seeds."""
+    return tuple(metric.name for metric in METRIC_TABLE if metric.aggregated)
+
+
+__all__ = ["CELL_KINDS", "METRIC_TABLE", "Metric", "TeamRollouts", "aggregated_metrics", "definitions", "per_trial", "table_columns"]

@@ -1,0 +1,92 @@
+"""The one table of evaluation metrics (lemurs.metric_table): the evaluation's definitions
+and per-trial values, its markdown columns and the scalability aggregation all follow it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import lemurs
+from lemurs import metric_table, scalability
+from lemurs.evaluate import evaluate, format_markdown
+from lemurs.metric_table import METRIC_TABLE, Metric
+
+# What the reports and the tests of the study depend on, written out by hand.
+NAMES = [
+    "loss_per_robot", "final_distance_learned", "final_distance_expert", "final_distance_max_learned",
+    "final_distance_max_expert", "goal_reached_learned", "goal_reached_expert", "min_distance_learned",
+    "min_distance_expert", "close_pairs_learned", "close_pairs_expert", "energy_nonincreasing",
+    "energy_final_ratio", "matching_residual", "diverged",
+]  # fmt: skip
+COLUMNS = [
+    ("loss / n", "loss_per_robot", "float"),
+    ("final dist. learned [m]", "final_distance_learned", "float"),
+    ("final dist. expert [m]", "final_distance_expert", "float"),
+    ("goal reached learned", "goal_reached_learned", "percent"),
+    ("goal reached expert", "goal_reached_expert", "percent"),
+    ("min dist. learned [m]", "min_distance_learned", "float"),
+    ("min dist. expert [m]", "min_distance_expert", "float"),
+    ("close pairs learned", "close_pairs_learned", "count"),
+    ("close pairs expert", "close_pairs_expert", "count"),
+    ("H non-increasing", "energy_nonincreasing", "percent"),
+    ("matching residual [m/s]", "matching_residual", "float"),
+    ("diverged", "diverged", "diverged"),
+]
+AGGREGATED = [
+    "loss_per_robot", "final_distance_learned", "final_distance_expert", "goal_reached_learned",
+    "min_distance_learned", "close_pairs_learned", "energy_nonincreasing",
+]  # fmt: skip
+
+
+def test_the_table_keeps_every_name_header_and_aggregated_metric() -> None:
+    assert [metric.name for metric in METRIC_TABLE] == NAMES
+    assert list(metric_table.table_columns()) == COLUMNS
+    assert list(metric_table.aggregated_metrics()) == AGGREGATED
+    assert list(metric_table.definitions()) == NAMES
+    assert metric_table.definitions()["energy_final_ratio"] == "H_θ(x(K)) / H_θ(x(0)), learned rollout"
+
+
+def test_an_unknown_cell_kind_is_refused() -> None:
+    with pytest.raises(ValueError, match="cell kind must be one of float, percent, count, diverged"):
+        Metric("x", "y", lambda r: r.diverged.double(), "x", kind="bar")
+
+
+def test_a_metric_added_to_the_table_appears_in_the_report_the_markdown_and_the_study(tmp_path, monkeypatch) -> None:
+    def robot_pairs(r: metric_table.TeamRollouts) -> torch.Tensor:
+        trials, robots = r.goal.shape[:2]
+        return torch.full((trials,), robots * (robots - 1) / 2)
+
+    added = Metric("robot_pairs", "unordered robot pairs of the team", robot_pairs, "pairs", aggregated=True)
+    hidden = Metric("constant_seven", "seven", lambda r: torch.full((r.learned.shape[1],), 7.0))
+    monkeypatch.setattr(metric_table, "METRIC_TABLE", [*METRIC_TABLE, added, hidden])
+
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4).eval()
+    report = evaluate(policy, robots=[4], trials=2, horizon=0.2, out=tmp_path / "evaluation", progress=False)
+    record = report["team_sizes"][0]
+    assert report["definitions"]["robot_pairs"] == "unordered robot pairs of the team"
+    assert list(report["definitions"]) == NAMES + ["robot_pairs", "constant_seven"]
+    assert record["trials"]["robot_pairs"] == [6.0, 6.0]  # 4 robots: 4 · 3 / 2 pairs
+    assert list(record["metrics"]) == NAMES + ["robot_pairs", "constant_seven"]
+    assert record["metrics"]["constant_seven"]["mean"] == 7.0
+    stored = json.loads((tmp_path / "evaluation" / "evaluation.json").read_text())
+    assert stored["definitions"] == report["definitions"]
+
+    markdown = (tmp_path / "evaluation" / "evaluation.md").read_text()
+    header = next(line for line in markdown.splitlines() if line.startswith("| n"))
+    assert header.rstrip(" |").endswith("diverged | pairs")  # after the table's last column
+    assert "seven" not in header
+    row_of_n4 = next(line for line in markdown.splitlines() if line.startswith("| 4"))
+    assert row_of_n4.rstrip(" |").endswith("| 6 ± 0")
+    assert format_markdown(report) == markdown
+
+    run = scalability._run_result({"name": "r", "seed": 0}, report, Path(tmp_path))
+    assert run["team_sizes"]["4"]["robot_pairs"] == 6.0
+    assert "constant_seven" not in run["team_sizes"]["4"]
+    row = scalability.aggregate([run])[0]
+    assert row["robot_pairs_mean"] == 6.0 and row["robot_pairs_std"] == 0.0
+    assert "constant_seven_mean" not in row
+    assert scalability.format_csv([row]).splitlines()[0].endswith("robot_pairs_mean,robot_pairs_std")
