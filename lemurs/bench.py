@@ -19,6 +19,8 @@ import sys
 import time
 from typing import Any, Callable, Sequence
 
+from lemurs.files import atomic_write_text
+
 SUITES: dict[str, str] = {
     "datagen": "lemurs.benchmarks.datagen",
     "train-step": "lemurs.benchmarks.train_step",
@@ -144,8 +146,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     rows = module.run(args)
     print(format_table(rows))
     path = args.json or default_json_path(name)
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    with open(path, "w") as handle:
-        json.dump({"suite": name, "machine": machine(), "repeats": args.repeats, "rows": rows}, handle, indent=2)
+    atomic_write_text(path, json.dumps({"suite": name, "machine": machine(), "repeats": args.repeats, "rows": rows}, indent=2))
     print(f"\nwrote {path} (torch threads: {torch.get_num_threads()}, medians of {args.repeats} runs)")
     return 0

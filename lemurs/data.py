@@ -38,6 +38,7 @@ from typing import Any, Iterator, Sequence
 import torch
 from torch import Tensor
 
+from lemurs.files import atomic_torch_save, atomic_write_text
 from lemurs.registry import UnknownNameError
 from lemurs.tasks import TASKS, Task, create_task
 from lemurs.tasks.common import check_positive_int
@@ -293,9 +294,9 @@ def _write_entry(directory: Path, tensors: dict[str, Tensor], metadata: dict[str
     temporary.mkdir()
     try:
         data_path = temporary / DATA_FILE
-        torch.save(tensors, data_path)
+        atomic_torch_save(tensors, data_path)  # on disk before the folder is renamed
         metadata = dict(metadata, sha256=_sha256(data_path), file=DATA_FILE)
-        (temporary / METADATA_FILE).write_text(json.dumps(metadata, indent=2, sort_keys=True) + "\n")
+        atomic_write_text(temporary / METADATA_FILE, json.dumps(metadata, indent=2, sort_keys=True) + "\n")
         if replace and directory.exists():
             trash = directory.parent / f".old-{directory.name}-{uuid.uuid4().hex[:8]}"
             os.rename(directory, trash)
