@@ -44,6 +44,7 @@ J_FORMS = ("gyrator", "general")
 DYNAMICS = ("robots", "desired")
 SOLVERS = ("euler", "midpoint", "rk4", "dopri5")
 STRUCTURES = ("matched", "paper")
+ENERGY_CONTEXTS = ("neighbourhood", "pairwise")
 #: How the matched head anchors its potential at the goal layout (spec §3.1).
 ANCHORS = ("deviation", "goal_offset", "none")
 
@@ -114,6 +115,12 @@ class PortHamiltonianPolicy(nn.Module):
             ``X / sqrt(1 + ‖X‖²/c²)`` (direction kept, size at most ``c``), so a team far larger
             than the training one feeds them no larger inputs than they were trained on. The
             energy's quadratic features and anchors stay unsquashed.
+        energy_context: what the H backbone sees for each slot's encodings:
+            ``"neighbourhood"`` (default) the ego's whole token set; ``"pairwise"`` the self
+            token alone for the self slot and (self, member) for each neighbour slot, so a
+            neighbour entering or leaving a time-varying graph changes no other slot's energy
+            term (with the range fade-out of the matched head, H stays continuous as edges
+            change, for any backbone). Backbones that work at any team size only.
     """
 
     def __init__(
@@ -132,6 +139,7 @@ class PortHamiltonianPolicy(nn.Module):
         structure: str = "matched",
         anchor: str | None = None,
         token_scale: float | None = None,
+        energy_context: str = "neighbourhood",
     ) -> None:
         super().__init__()
         self.task = task
@@ -156,6 +164,7 @@ class PortHamiltonianPolicy(nn.Module):
         if token_scale is not None and not token_scale > 0:
             raise ValueError(f"token_scale must be a positive length or None, got {token_scale!r}")
         self.token_scale = None if token_scale is None else float(token_scale)
+        self.energy_context = _check_choice("energy context", energy_context, ENERGY_CONTEXTS)
         self.rtol, self.atol = rtol, atol
         j_width = 1 if self.j_form == "gyrator" else R_WIDTH
         common = dict(team_size=task.num_robots, **self.backbone_options)
@@ -163,6 +172,11 @@ class PortHamiltonianPolicy(nn.Module):
         self.j_encoder: Backbone = create_backbone(self.backbone_name, in_features=STATE, out_features=j_width, role="J", **common)
         self.h_encoder: Backbone = create_backbone(self.backbone_name, in_features=H_TOKEN, out_features=H_WIDTH, role="H", **common)
         cls.tie_roles(self.r_encoder, self.j_encoder, self.h_encoder)  # weights shared across roles, if any
+        if self.energy_context == "pairwise" and not self.h_encoder.any_team_size:
+            raise ValueError(
+                f"energy_context 'pairwise' needs a backbone that works at any team size; "
+                f"{self.backbone_name!r} is sized for teams of {task.num_robots}"
+            )
         self._tasks: dict[int, Task] = {task.num_robots: task}
         self._neighbourhood_cache: dict[tuple, tuple[Tensor, Tensor, Tensor]] = {}
 
@@ -191,6 +205,7 @@ class PortHamiltonianPolicy(nn.Module):
             "adjoint": self.adjoint,
             "norm_offset": self.norm_offset,
             "token_scale": self.token_scale,
+            "energy_context": self.energy_context,
         }
 
     def num_parameters(self) -> int:
@@ -286,12 +301,35 @@ class PortHamiltonianPolicy(nn.Module):
         any weights, so ``H ≥ 0``. Anchored slots (matched structure) keep only the quadratic
         term of their deviation from the goal layout, so ``U = 0`` and ``∇U = 0`` there.
         """
-        encoding = self.h_encoder(energy.tokens)
+        encoding = self._pairwise_encoding(energy.tokens) if self.energy_context == "pairwise" else self.h_encoder(energy.tokens)
         weight = energy.weight.unsqueeze(-1)
         quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * weight).sum((1, 2))
         potential_weight = weight * energy.potential.unsqueeze(-1).to(encoding.dtype)
         potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_weight).sum((1, 2))
         return quadratic + potential + energy.kinetic
+
+    def _pairwise_encoding(self, tokens: TokenSet) -> Tensor:
+        """H encodings with ``energy_context="pairwise"``: slot 0 from the self token alone, slot
+        ``s`` from the set (self, member ``s``). Shapes: ``[N, S, F]`` tokens → ``[N, S, 25]``."""
+        egos, slots, width = tokens.features.shape
+        alone = TokenSet(
+            tokens.features[:, :1], tokens.mask[:, :1], tokens.member[:, :1], tokens.weight[:, :1],
+            tokens.batch_size, tokens.num_robots,
+        )
+        own = self.h_encoder(alone)
+        if slots == 1:
+            return own
+
+        def pair(values: Tensor) -> Tensor:  # [N, S, ...] -> [N·(S−1), 2, ...]: (self, member s)
+            first = values[:, :1].expand(egos, slots - 1, *values.shape[2:])
+            return torch.stack([first, values[:, 1:]], dim=2).flatten(0, 1)
+
+        pairs = TokenSet(
+            pair(tokens.features), pair(tokens.mask), pair(tokens.member), pair(tokens.weight),
+            tokens.batch_size, tokens.num_robots,
+        )
+        neighbours = self.h_encoder(pairs)[:, 1].view(egos, slots - 1, -1)
+        return torch.cat([own, neighbours], dim=1)
 
     def dissipation_factor(self, encoding: Tensor) -> Tensor:
         """``B_ij`` per token: ``[N, S, 4, 4]`` (paper) or ``[N, S, 2, 8]`` (matched, velocity block)."""

@@ -182,6 +182,8 @@ class LemursModule(pl.LightningModule):
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
         token_scale: squash the backbones' input tokens to at most this length (``None``: off).
+        energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
+            (pairwise keeps H continuous as a time-varying graph's edges change).
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods.
         dynamics: ``"robots"`` (``ṗ = v, v̇ = u``) or ``"desired"`` (``ẋ = (J − R)∇H``).
@@ -225,6 +227,7 @@ class LemursModule(pl.LightningModule):
         structure: Literal["matched", "paper"] = "matched",
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
         token_scale: Optional[PositiveFloat] = None,
+        energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
         j_form: Optional[Literal["gyrator", "general"]] = None,
         hops: PositiveInt = 1,
         dynamics: Literal["robots", "desired"] = "robots",
@@ -256,6 +259,7 @@ class LemursModule(pl.LightningModule):
             structure=structure,
             anchor=anchor,
             token_scale=token_scale,
+            energy_context=energy_context,
             j_form=j_form,
             hops=int(hops),
             dynamics=dynamics,

@@ -1,9 +1,10 @@
-"""Write the pretrained examples from a sweep: for every task, the completed run whose best
-checkpoint has the lowest closed-loop validation score (``best_score`` in its summary; the
-final distance to the goals after 10 s, ``val_final_distance``) is saved, weights and policy
-config only, as ``DEST/{task}-{backbone}.ckpt`` with :func:`lemurs.checkpoints.save_policy`.
+"""Write the pretrained examples from sweeps: for every task, the completed run (of all the
+sweeps given) whose best checkpoint has the lowest closed-loop validation score
+(``best_score`` in its summary; the final distance to the goals after 10 s,
+``val_final_distance``) is saved, weights and policy config only, as
+``DEST/{task}-{backbone}.ckpt`` with :func:`lemurs.checkpoints.save_policy`.
 
-    python scripts/export_pretrained.py sweeps/closed_loop_cpu examples/pretrained
+    python scripts/export_pretrained.py examples/pretrained sweeps/closed_loop_cpu [more sweeps ...]
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ from pathlib import Path
 from lemurs.checkpoints import load_policy, read_checkpoint, save_policy
 
 
-def export(sweep_dir: Path, destination: Path) -> list[Path]:
+def export(sweep_dirs: list[Path], destination: Path) -> list[Path]:
     best: dict[tuple[str, str], tuple[float, Path, dict]] = {}
-    for summary_path in sorted((sweep_dir / "runs").glob("*/summary.json")):
+    summaries = sorted(path for sweep_dir in sweep_dirs for path in (sweep_dir / "runs").glob("*/summary.json"))
+    for summary_path in summaries:
         summary = json.loads(summary_path.read_text())
         score = summary.get("best_score")
         if summary.get("status") != "completed" or score is None:
@@ -45,7 +47,7 @@ def export(sweep_dir: Path, destination: Path) -> list[Path]:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
+    if len(sys.argv) < 3:
         raise SystemExit(__doc__)
-    for path in export(Path(sys.argv[1]), Path(sys.argv[2])):
+    for path in export([Path(arg) for arg in sys.argv[2:]], Path(sys.argv[1])):
         print(f"wrote {path}")

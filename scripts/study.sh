@@ -13,7 +13,9 @@ $lemurs sweep configs/sweeps/closed_loop_levers.yaml --sweep-dir sweeps/closed_l
 $lemurs bench closed-loop --sweep sweeps/closed_loop_levers --json docs/results/closed_loop/levers.json
 $lemurs sweep configs/sweeps/closed_loop_cpu.yaml --sweep-dir sweeps/closed_loop_cpu
 $lemurs bench closed-loop --sweep sweeps/closed_loop_cpu --json docs/results/closed_loop/default-recipe.json
-.venv/bin/python scripts/export_pretrained.py sweeps/closed_loop_cpu examples/pretrained
+$lemurs sweep configs/sweeps/closed_loop_pairwise.yaml --sweep-dir sweeps/closed_loop_pairwise
+$lemurs bench closed-loop --sweep sweeps/closed_loop_pairwise --json docs/results/closed_loop/pairwise-energy.json
+.venv/bin/python scripts/export_pretrained.py examples/pretrained sweeps/closed_loop_cpu sweeps/closed_loop_pairwise
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
 $lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability

@@ -183,3 +183,41 @@ def test_structure_options_are_clear_errors():
         lemurs.create_policy("self_attention", "fixed_swapping", anchor="goal")
     with pytest.raises(ValueError, match="needs structure 'matched'"):
         lemurs.create_policy("self_attention", "fixed_swapping", structure="paper", anchor="deviation")
+
+
+TIME_VARYING = [name for name in list_tasks() if create_task(name).time_varying]
+ANY_SIZE = [name for name in list_backbones() if backbone_class(name).any_team_size]
+
+
+@pytest.mark.parametrize("task", TIME_VARYING)
+@pytest.mark.parametrize("backbone", ANY_SIZE)
+def test_pairwise_energy_is_continuous_as_an_edge_appears(backbone, task):
+    """Robot 1 moved across robot 0's communication range (by 2e-7 m): with the pairwise energy
+    context H changes by no more than its slope allows; the edge's own term has faded out."""
+    policy = matched_policy(backbone, task, 4, seed=11, energy_context="pairwise")
+    radius = policy.task.communication_range
+    state, goal = random_states(policy, batch=1, seed=11)
+    state[0, :, :2] = torch.tensor([[0.0, 0.0], [radius - 1e-7, 0.0], [40.0, 0.0], [80.0, 0.0]], dtype=torch.float64)
+    outside = state.clone()
+    outside[0, 1, 0] = radius + 1e-7
+    with torch.no_grad():
+        assert policy.neighbourhoods(state)[1].sum() > policy.neighbourhoods(outside)[1].sum()  # the edge is gone
+        jump = (policy.energy(outside, goal) - policy.energy(state, goal)).abs().item()
+    assert jump <= 1e-6
+
+
+@pytest.mark.parametrize("task", TIME_VARYING)
+def test_pairwise_energy_keeps_the_guarantees_and_deploys(task):
+    policy = matched_policy("self_attention", task, 12, seed=5, energy_context="pairwise")
+    state, goal = random_states(policy, batch=2, seed=5)
+    epsilon = 1e-6
+    field = executed_field(policy, state, goal)
+    with torch.no_grad():
+        rate = (policy.energy(state + epsilon * field, goal) - policy.energy(state - epsilon * field, goal)) / (2 * epsilon)
+    assert (rate <= 1e-6).all() and policy.matching_error(state, goal).max() <= 1e-6
+    single = state[:1].clone()
+    single[..., :2] *= 0.5 * (12 / 4) ** -0.5
+    with torch.no_grad():
+        assert torch.allclose(DistributedTeam(policy).control(single, goal[:1]), policy.control(single, goal[:1]), atol=1e-10)
+    with pytest.raises(ValueError, match="energy_context 'pairwise' needs a backbone that works at any team size"):
+        lemurs.create_policy("mlp", task, energy_context="pairwise")
