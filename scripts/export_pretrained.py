@@ -2,7 +2,9 @@
 sweeps given) whose best checkpoint has the lowest closed-loop validation score
 (``best_score`` in its summary; the final distance to the goals after 10 s,
 ``val_final_distance``) is saved, weights and policy config only, as
-``DEST/{task}-{backbone}.ckpt`` with :func:`lemurs.checkpoints.save_policy`.
+``DEST/{task}-{backbone}.ckpt`` with :func:`lemurs.checkpoints.save_policy` — among the runs that
+also track the expert over the first 0.4 s better than standing still at n = 4 and 12 (what
+``tests/test_pretrained.py`` asks of an example).
 
     python scripts/export_pretrained.py examples/pretrained sweeps/closed_loop_cpu [more sweeps ...]
 """
@@ -13,20 +15,41 @@ import json
 import sys
 from pathlib import Path
 
+import torch
+
 from lemurs.checkpoints import load_policy, read_checkpoint, save_policy
 
 
+def tracks_expert(policy, sizes: tuple[int, ...] = (4, 12), steps: int = 10) -> bool:
+    """Whether the policy's first ``steps`` steps from evaluation starts (seed 0, 2 trials) are
+    closer to the expert's than standing still would be, at every size."""
+    for robots in sizes:
+        task = policy.task_for(robots)
+        state, goal = task.sample_evaluation_initial(2, torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            learned = policy.rollout(state, goal, steps=steps)
+        expert = task.simulate_expert(state, goal, steps=steps)
+        if (learned - expert).pow(2).sum((-1, -2)).mean() >= (state.unsqueeze(0) - expert).pow(2).sum((-1, -2)).mean():
+            return False
+    return True
+
+
 def export(sweep_dirs: list[Path], destination: Path) -> list[Path]:
-    best: dict[tuple[str, str], tuple[float, Path, dict]] = {}
+    candidates: dict[tuple[str, str], list[tuple[float, Path, dict]]] = {}
     summaries = sorted(path for sweep_dir in sweep_dirs for path in (sweep_dir / "runs").glob("*/summary.json"))
     for summary_path in summaries:
         summary = json.loads(summary_path.read_text())
         score = summary.get("best_score")
         if summary.get("status") != "completed" or score is None:
             continue
-        key = (summary["task"], summary["backbone"])
-        if key not in best or score < best[key][0]:
-            best[key] = (score, summary_path.parent, summary)
+        candidates.setdefault((summary["task"], summary["backbone"]), []).append((score, summary_path.parent, summary))
+    best: dict[tuple[str, str], tuple[float, Path, dict]] = {}
+    for key, runs in candidates.items():
+        for score, run_dir, summary in sorted(runs, key=lambda run: run[0]):
+            if tracks_expert(load_policy(run_dir / "checkpoints" / "best.ckpt")):
+                best[key] = (score, run_dir, summary)
+                break
+            print(f"skipped {run_dir.name}: does not track the expert over the first 0.4 s")
     written = []
     for (task, backbone), (score, run_dir, summary) in sorted(best.items()):
         checkpoint = run_dir / "checkpoints" / "best.ckpt"
