@@ -121,6 +121,8 @@ class PortHamiltonianPolicy(nn.Module):
             neighbour entering or leaving a time-varying graph changes no other slot's energy
             term (with the range fade-out of the matched head, H stays continuous as edges
             change, for any backbone). Backbones that work at any team size only.
+        damping_floor: matched only: ``c ≥ 0`` added to every robot's own velocity damping,
+            ``R_vv + c I`` (still PSD), so no robot is left undamped where the learned ``R`` is ~0.
     """
 
     def __init__(
@@ -140,6 +142,7 @@ class PortHamiltonianPolicy(nn.Module):
         anchor: str | None = None,
         token_scale: float | None = None,
         energy_context: str = "neighbourhood",
+        damping_floor: float = 0.0,
     ) -> None:
         super().__init__()
         self.task = task
@@ -165,6 +168,9 @@ class PortHamiltonianPolicy(nn.Module):
             raise ValueError(f"token_scale must be a positive length or None, got {token_scale!r}")
         self.token_scale = None if token_scale is None else float(token_scale)
         self.energy_context = _check_choice("energy context", energy_context, ENERGY_CONTEXTS)
+        if not damping_floor >= 0 or (damping_floor > 0 and self.structure != "matched"):
+            raise ValueError(f"damping_floor must be ≥ 0 and needs structure 'matched', got {damping_floor!r}")
+        self.damping_floor = float(damping_floor)
         self.rtol, self.atol = rtol, atol
         j_width = 1 if self.j_form == "gyrator" else R_WIDTH
         common = dict(team_size=task.num_robots, **self.backbone_options)
@@ -206,6 +212,7 @@ class PortHamiltonianPolicy(nn.Module):
             "norm_offset": self.norm_offset,
             "token_scale": self.token_scale,
             "energy_context": self.energy_context,
+            "damping_floor": self.damping_floor,
         }
 
     def num_parameters(self) -> int:
@@ -354,6 +361,8 @@ class PortHamiltonianPolicy(nn.Module):
         if not self.matched:
             return laplacian_apply(factor, tokens, gradient)
         velocity = laplacian_apply(factor, tokens, gradient[:, VELOCITY:])
+        if self.damping_floor:
+            velocity = velocity + self.damping_floor * gradient[:, VELOCITY:]
         return torch.cat([torch.zeros_like(velocity), velocity], dim=-1)
 
     def apply_interconnection(self, encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:

@@ -184,6 +184,7 @@ class LemursModule(pl.LightningModule):
         token_scale: squash the backbones' input tokens to at most this length (``None``: off).
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
             (pairwise keeps H continuous as a time-varying graph's edges change).
+        damping_floor: matched only, a constant added to every robot's own velocity damping.
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods.
         dynamics: ``"robots"`` (``ṗ = v, v̇ = u``) or ``"desired"`` (``ẋ = (J − R)∇H``).
@@ -228,6 +229,7 @@ class LemursModule(pl.LightningModule):
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
         token_scale: Optional[PositiveFloat] = None,
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
+        damping_floor: float = 0.0,
         j_form: Optional[Literal["gyrator", "general"]] = None,
         hops: PositiveInt = 1,
         dynamics: Literal["robots", "desired"] = "robots",
@@ -260,6 +262,7 @@ class LemursModule(pl.LightningModule):
             anchor=anchor,
             token_scale=token_scale,
             energy_context=energy_context,
+            damping_floor=damping_floor,
             j_form=j_form,
             hops=int(hops),
             dynamics=dynamics,

@@ -221,3 +221,23 @@ def test_pairwise_energy_keeps_the_guarantees_and_deploys(task):
         assert torch.allclose(DistributedTeam(policy).control(single, goal[:1]), policy.control(single, goal[:1]), atol=1e-10)
     with pytest.raises(ValueError, match="energy_context 'pairwise' needs a backbone that works at any team size"):
         lemurs.create_policy("mlp", task, energy_context="pairwise")
+
+
+@pytest.mark.parametrize("j_form", ["gyrator", "general"])
+def test_damping_floor_adds_to_the_velocity_damping(j_form):
+    """R with a floor c equals R without it plus c on the velocity diagonal (dense), stays PSD,
+    and the three-round deployment still equals the centralised u."""
+    plain = matched_policy("self_attention", "time_varying_swapping", 4, seed=9, j_form=j_form)
+    floored = matched_policy("self_attention", "time_varying_swapping", 4, seed=9, j_form=j_form, damping_floor=0.7)
+    state, goal = random_states(plain, batch=1, seed=9)
+    _, without = plain.dense_operators(state, goal)
+    _, with_floor = floored.dense_operators(state, goal)
+    velocity = torch.arange(16).view(4, 4)[:, 2:].reshape(-1)
+    expected = without.clone()
+    expected[:, velocity, velocity] += 0.7
+    assert torch.allclose(with_floor, expected, atol=1e-12)
+    assert torch.linalg.eigvalsh(with_floor).min() >= -1e-10
+    with torch.no_grad():
+        assert torch.allclose(DistributedTeam(floored).control(state, goal), floored.control(state, goal), atol=1e-10)
+    with pytest.raises(ValueError, match="damping_floor must be ≥ 0 and needs structure 'matched'"):
+        lemurs.create_policy("self_attention", "fixed_swapping", structure="paper", damping_floor=0.5)
