@@ -3,8 +3,8 @@
 # 50 windows, lr 1e-2), one seed, best checkpoint chosen by the closed-loop validation:
 #   paper head | matched head with each anchor | + mixed team sizes | + expert relabelling |
 #   both | a window-length curriculum | the goal-relative loss, alone and with mixed sizes |
-#   squashed backbone inputs (model.token_scale), alone and with mixed sizes |
-#   a damping floor with mixed sizes (fixed and time-varying swapping).
+#   squashed backbone inputs (model.token_scale), alone and with mixed sizes.
+# The damping floor is measured on all three tasks: configs/sweeps/closed_loop_floor.yaml.
 #
 #   lemurs sweep configs/sweeps/closed_loop_levers.yaml
 #   lemurs bench closed-loop --sweep sweeps/closed_loop_levers --robots 4 12 64 --trials 10
@@ -23,8 +23,6 @@ runs:
   - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.loss: goal_relative, data.mixed_robots: [8, 16]}}
   - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.token_scale: 4.0, data.mixed_robots: [8, 16]}}
   - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {model.token_scale: 4.0}}
-  - {task: fixed_swapping, backbone: self_attention, seed: 0, overrides: {data.mixed_robots: [8, 16], model.damping_floor: 0.5}}
-  - {task: time_varying_swapping, backbone: self_attention, seed: 0, overrides: {data.mixed_robots: [8, 16], model.damping_floor: 0.5}}
 overrides:
   model.closed_loop_robots: [4, 12]
   trainer.enable_progress_bar: false
