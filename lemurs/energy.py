@@ -106,3 +106,34 @@ def matched_energy_tokens(
         distance = (relative[..., :VELOCITY].pow(2).sum(-1) + norm_offset).sqrt()
         slot_weight = torch.where(is_self, slot_weight, slot_weight * range_cutoff(distance, communication_range))
     return EnergyTokens(tokens.with_features(features), quadratic, mask & ~anchored, kinetic, slot_weight)
+
+
+def squash_tokens(features: Tensor, scale: float) -> Tensor:
+    """``X / sqrt(1 + ‖X‖²/c²)`` per token (``[N, S, F]``): direction kept, norm below ``c``
+    (``token_scale`` of :class:`~lemurs.head.PortHamiltonianPolicy`)."""
+    return features * torch.rsqrt(1.0 + features.pow(2).sum(-1, keepdim=True) / scale**2)
+
+
+def pairwise_encoding(encoder: torch.nn.Module, tokens: TokenSet) -> Tensor:
+    """H encodings with ``energy_context="pairwise"``: slot 0 from the self token alone, slot
+    ``s`` from the set (self, member ``s``), so a member entering or leaving changes no other
+    slot's encoding. Shapes: ``[N, S, F]`` tokens → ``[N, S, out]``."""
+    egos, slots, _ = tokens.features.shape
+    alone = TokenSet(
+        tokens.features[:, :1], tokens.mask[:, :1], tokens.member[:, :1], tokens.weight[:, :1],
+        tokens.batch_size, tokens.num_robots,
+    )
+    own = encoder(alone)
+    if slots == 1:
+        return own
+
+    def pair(values: Tensor) -> Tensor:  # [N, S, ...] -> [N·(S−1), 2, ...]: (self, member s)
+        first = values[:, :1].expand(egos, slots - 1, *values.shape[2:])
+        return torch.stack([first, values[:, 1:]], dim=2).flatten(0, 1)
+
+    pairs = TokenSet(
+        pair(tokens.features), pair(tokens.mask), pair(tokens.member), pair(tokens.weight),
+        tokens.batch_size, tokens.num_robots,
+    )
+    neighbours = encoder(pairs)[:, 1].view(egos, slots - 1, -1)
+    return torch.cat([own, neighbours], dim=1)

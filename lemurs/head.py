@@ -35,8 +35,8 @@ from torch import Tensor, nn
 from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
-from lemurs.energy import EnergyTokens, matched_energy_tokens, paper_energy_tokens
-from lemurs.neighbourhood import expand_hops, padded_neighbourhoods, relative_from_members
+from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding, paper_energy_tokens, squash_tokens
+from lemurs.neighbourhood import expand_hops, live_edge_weights, padded_neighbourhoods, relative_from_members
 from lemurs.operators import laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
 
@@ -260,13 +260,7 @@ class PortHamiltonianPolicy(nn.Module):
         if task.time_varying and self.hops == 1:
             # A_ij as the function of the positions it is (the graph itself is built detached), so
             # ∇H includes the derivative through the edge weights of backbones that read them
-            offset = member_state[:, :1, :VELOCITY] - member_state[..., :VELOCITY]
-            neighbour = mask.clone()
-            neighbour[:, 0] = False
-            squared = offset.pow(2).sum(-1)
-            apart = neighbour & (squared > 0)  # coincident robots: the weight's slope is left at 0
-            distance = torch.where(apart, squared, torch.ones_like(squared)).sqrt() * apart.to(squared.dtype)
-            weight = torch.where(neighbour, task.edge_weight(distance).to(weight.dtype), weight)
+            weight = live_edge_weights(task, member_state, mask, weight)
         return self.tokens_of_members(member_state, flat_goal[member], mask, member, weight, state.shape[0], state.shape[1])
 
     def tokens_of_members(
@@ -288,8 +282,8 @@ class PortHamiltonianPolicy(nn.Module):
             anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
             energy = matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset)
         if self.token_scale is not None:
-            rj = rj.with_features(_squash(rj.features, self.token_scale))
-            energy.tokens = energy.tokens.with_features(_squash(energy.tokens.features, self.token_scale))
+            rj = rj.with_features(squash_tokens(rj.features, self.token_scale))
+            energy.tokens = energy.tokens.with_features(squash_tokens(energy.tokens.features, self.token_scale))
         return rj, energy
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:
@@ -308,35 +302,13 @@ class PortHamiltonianPolicy(nn.Module):
         any weights, so ``H ≥ 0``. Anchored slots (matched structure) keep only the quadratic
         term of their deviation from the goal layout, so ``U = 0`` and ``∇U = 0`` there.
         """
-        encoding = self._pairwise_encoding(energy.tokens) if self.energy_context == "pairwise" else self.h_encoder(energy.tokens)
+        pairwise = self.energy_context == "pairwise"
+        encoding = pairwise_encoding(self.h_encoder, energy.tokens) if pairwise else self.h_encoder(energy.tokens)
         weight = energy.weight.unsqueeze(-1)
         quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * weight).sum((1, 2))
         potential_weight = weight * energy.potential.unsqueeze(-1).to(encoding.dtype)
         potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_weight).sum((1, 2))
         return quadratic + potential + energy.kinetic
-
-    def _pairwise_encoding(self, tokens: TokenSet) -> Tensor:
-        """H encodings with ``energy_context="pairwise"``: slot 0 from the self token alone, slot
-        ``s`` from the set (self, member ``s``). Shapes: ``[N, S, F]`` tokens → ``[N, S, 25]``."""
-        egos, slots, width = tokens.features.shape
-        alone = TokenSet(
-            tokens.features[:, :1], tokens.mask[:, :1], tokens.member[:, :1], tokens.weight[:, :1],
-            tokens.batch_size, tokens.num_robots,
-        )
-        own = self.h_encoder(alone)
-        if slots == 1:
-            return own
-
-        def pair(values: Tensor) -> Tensor:  # [N, S, ...] -> [N·(S−1), 2, ...]: (self, member s)
-            first = values[:, :1].expand(egos, slots - 1, *values.shape[2:])
-            return torch.stack([first, values[:, 1:]], dim=2).flatten(0, 1)
-
-        pairs = TokenSet(
-            pair(tokens.features), pair(tokens.mask), pair(tokens.member), pair(tokens.weight),
-            tokens.batch_size, tokens.num_robots,
-        )
-        neighbours = self.h_encoder(pairs)[:, 1].view(egos, slots - 1, -1)
-        return torch.cat([own, neighbours], dim=1)
 
     def dissipation_factor(self, encoding: Tensor) -> Tensor:
         """``B_ij`` per token: ``[N, S, 4, 4]`` (paper) or ``[N, S, 2, 8]`` (matched, velocity block)."""
@@ -502,11 +474,6 @@ class PortHamiltonianPolicy(nn.Module):
     def forward(self, state: Tensor, goal: Tensor) -> Tensor:
         """Same as :meth:`control`."""
         return self.control(state, goal)
-
-
-def _squash(features: Tensor, scale: float) -> Tensor:
-    """``X / sqrt(1 + ‖X‖²/c²)`` per token (``[N, S, F]``): direction kept, norm below ``c``."""
-    return features * torch.rsqrt(1.0 + features.pow(2).sum(-1, keepdim=True) / scale**2)
 
 
 class ClosedLoop(nn.Module):

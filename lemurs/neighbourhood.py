@@ -146,3 +146,20 @@ def range_cutoff(distance: Tensor, radius: float, plateau: float = CUTOFF_PLATEA
     scaled = distance / radius
     fade = 0.5 * (1.0 + torch.cos(torch.pi * (scaled - plateau) / (1.0 - plateau)))
     return torch.where(scaled < plateau, torch.ones_like(scaled), torch.where(scaled < 1.0, fade, torch.zeros_like(scaled)))
+
+
+def live_edge_weights(task, member_state: Tensor, mask: Tensor, weight: Tensor) -> Tensor:
+    """The adjacency weights of the neighbour slots recomputed from the members' positions
+    (``task.edge_weight`` of their distances), so autograd sees them as the functions of the
+    positions they are; the self slot keeps its weight. Coincident robots keep a zero slope.
+
+    Shapes:
+        member_state: ``[N, S, 4]``; mask, weight: ``[N, S]``; output ``[N, S]``
+    """
+    offset = member_state[:, :1, :2] - member_state[..., :2]
+    neighbour = mask.clone()
+    neighbour[:, 0] = False
+    squared = offset.pow(2).sum(-1)
+    apart = neighbour & (squared > 0)
+    distance = torch.where(apart, squared, torch.ones_like(squared)).sqrt() * apart.to(squared.dtype)
+    return torch.where(neighbour, task.edge_weight(distance).to(weight.dtype), weight)
