@@ -131,8 +131,8 @@ class RobotController:
             if self.policy.j_form == "general":
                 self.j_blocks[j] = _embed(self.policy, self.z_j[slot] - received[j][1].T)
         self.r_blocks = {j: _embed(self.policy, block) for j, block in self.r_blocks.items()}
-        if self.policy.damping_floor:  # R_vv + c I: the robot's own damping floor
-            own_r = own_r + self.policy.damping_floor * torch.eye(own_r.shape[-1], dtype=own_r.dtype)
+        if self.policy.damping_floor or self.policy.own_gains:  # R_vv + c I: the robot's own damping
+            own_r = own_r + self.policy.own_damping() * torch.eye(own_r.shape[-1], dtype=own_r.dtype)
         own_r = _embed(self.policy, own_r)
         self.r_blocks[self.index] = own_r
         if self.policy.matched:

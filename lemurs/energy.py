@@ -38,6 +38,8 @@ class EnergyTokens:
         potential: ``[N, S]`` bool, slots whose 19 potential encodings count
         kinetic: ``[N]``, ``½‖v_e‖²`` (matched) or zero (paper)
         weight: ``[N, S]`` the slot weights ``w`` (zero on padding)
+        own_offset: ``[N, 2]`` the ego's own goal offset ``p_e − p̄_e`` (matched; the
+            ``own_gains`` spring), ``None`` for the paper's head
     """
 
     tokens: TokenSet
@@ -45,6 +47,7 @@ class EnergyTokens:
     potential: Tensor
     kinetic: Tensor
     weight: Tensor
+    own_offset: Tensor | None = None
 
 
 
@@ -105,7 +108,8 @@ def matched_energy_tokens(
     if communication_range is not None:
         distance = (relative[..., :VELOCITY].pow(2).sum(-1) + norm_offset).sqrt()
         slot_weight = torch.where(is_self, slot_weight, slot_weight * range_cutoff(distance, communication_range))
-    return EnergyTokens(tokens.with_features(features), quadratic, mask & ~anchored, kinetic, slot_weight)
+    own_offset = member_state[:, 0, :VELOCITY] - member_goal[:, 0, :VELOCITY]
+    return EnergyTokens(tokens.with_features(features), quadratic, mask & ~anchored, kinetic, slot_weight, own_offset)
 
 
 def squash_tokens(features: Tensor, scale: float) -> Tensor:

@@ -57,6 +57,7 @@ VELOCITY = 2  # the velocity block of the matched structure
 #: The matched R encodes a 2×8 factor B_ij per token, Z_ij = B_ij B_ijᵀ (2×2), so R keeps the
 #: paper's 16 encodings per token (and every backbone its parameter count).
 MATCHED_R_FACTOR = (VELOCITY, R_WIDTH // VELOCITY)
+OWN_GAIN_INIT = 0.4328  # softplus⁻¹(0.5)
 
 
 @dataclass
@@ -123,6 +124,11 @@ class PortHamiltonianPolicy(nn.Module):
             change, for any backbone). Backbones that work at any team size only.
         damping_floor: matched only: ``c ≥ 0`` added to every robot's own velocity damping,
             ``R_vv + c I`` (still PSD), so no robot is left undamped where the learned ``R`` is ~0.
+        own_gains: matched only: two learned scalars shared by every robot, a spring to its own
+            goal and a damping, ``U += Σ_i ½ k ‖p_i − p̄_i‖²`` and ``R_vv += c I`` with
+            ``k = softplus(κ)``, ``c = softplus(γ)`` (the form of the experts' own terms,
+            ``−k_p (p_i − p̄_i) − k_v v_i``), so a robot with no neighbours still goes to its
+            goal and rests there. Both are local: deployment needs nothing more.
     """
 
     def __init__(
@@ -143,6 +149,7 @@ class PortHamiltonianPolicy(nn.Module):
         token_scale: float | None = None,
         energy_context: str = "neighbourhood",
         damping_floor: float = 0.0,
+        own_gains: bool = False,
     ) -> None:
         super().__init__()
         self.task = task
@@ -171,6 +178,12 @@ class PortHamiltonianPolicy(nn.Module):
         if not damping_floor >= 0 or (damping_floor > 0 and self.structure != "matched"):
             raise ValueError(f"damping_floor must be ≥ 0 and needs structure 'matched', got {damping_floor!r}")
         self.damping_floor = float(damping_floor)
+        if own_gains and self.structure != "matched":
+            raise ValueError("own_gains needs structure 'matched'")
+        self.own_gains = bool(own_gains)
+        if self.own_gains:  # k = c = 0.5 at initialisation
+            self.own_stiffness_raw = nn.Parameter(torch.tensor(OWN_GAIN_INIT))
+            self.own_damping_raw = nn.Parameter(torch.tensor(OWN_GAIN_INIT))
         self.rtol, self.atol = rtol, atol
         j_width = 1 if self.j_form == "gyrator" else R_WIDTH
         common = dict(team_size=task.num_robots, **self.backbone_options)
@@ -213,7 +226,18 @@ class PortHamiltonianPolicy(nn.Module):
             "token_scale": self.token_scale,
             "energy_context": self.energy_context,
             "damping_floor": self.damping_floor,
+            "own_gains": self.own_gains,
         }
+
+    def own_stiffness(self) -> Tensor | float:
+        """``k`` of every robot's own spring to its goal (``own_gains``), else 0."""
+        return nn.functional.softplus(self.own_stiffness_raw) if self.own_gains else 0.0
+
+    def own_damping(self) -> Tensor | float:
+        """Every robot's own velocity damping added to ``R_vv``: ``damping_floor`` (+ ``c``)."""
+        if self.own_gains:
+            return self.damping_floor + nn.functional.softplus(self.own_damping_raw)
+        return self.damping_floor
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
@@ -308,7 +332,10 @@ class PortHamiltonianPolicy(nn.Module):
         quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * weight).sum((1, 2))
         potential_weight = weight * energy.potential.unsqueeze(-1).to(encoding.dtype)
         potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_weight).sum((1, 2))
-        return quadratic + potential + energy.kinetic
+        total = quadratic + potential + energy.kinetic
+        if self.own_gains and energy.own_offset is not None:
+            total = total + 0.5 * self.own_stiffness() * energy.own_offset.pow(2).sum(-1)
+        return total
 
     def dissipation_factor(self, encoding: Tensor) -> Tensor:
         """``B_ij`` per token: ``[N, S, 4, 4]`` (paper) or ``[N, S, 2, 8]`` (matched, velocity block)."""
@@ -333,8 +360,8 @@ class PortHamiltonianPolicy(nn.Module):
         if not self.matched:
             return laplacian_apply(factor, tokens, gradient)
         velocity = laplacian_apply(factor, tokens, gradient[:, VELOCITY:])
-        if self.damping_floor:
-            velocity = velocity + self.damping_floor * gradient[:, VELOCITY:]
+        if self.damping_floor or self.own_gains:
+            velocity = velocity + self.own_damping() * gradient[:, VELOCITY:]
         return torch.cat([torch.zeros_like(velocity), velocity], dim=-1)
 
     def apply_interconnection(self, encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:

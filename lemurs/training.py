@@ -185,6 +185,8 @@ class LemursModule(pl.LightningModule):
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
             (pairwise keeps H continuous as a time-varying graph's edges change).
         damping_floor: matched only, a constant added to every robot's own velocity damping.
+        own_gains: matched only, every robot's own learned spring to its goal and damping
+            (two scalars shared by all robots, :class:`~lemurs.head.PortHamiltonianPolicy`).
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods.
         dynamics: ``"robots"`` (``ṗ = v, v̇ = u``) or ``"desired"`` (``ẋ = (J − R)∇H``).
@@ -230,6 +232,7 @@ class LemursModule(pl.LightningModule):
         token_scale: Optional[PositiveFloat] = None,
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
         damping_floor: float = 0.0,
+        own_gains: bool = False,
         j_form: Optional[Literal["gyrator", "general"]] = None,
         hops: PositiveInt = 1,
         dynamics: Literal["robots", "desired"] = "robots",
@@ -263,6 +266,7 @@ class LemursModule(pl.LightningModule):
             token_scale=token_scale,
             energy_context=energy_context,
             damping_floor=damping_floor,
+            own_gains=own_gains,
             j_form=j_form,
             hops=int(hops),
             dynamics=dynamics,

@@ -241,3 +241,35 @@ def test_damping_floor_adds_to_the_velocity_damping(j_form):
         assert torch.allclose(DistributedTeam(floored).control(state, goal), floored.control(state, goal), atol=1e-10)
     with pytest.raises(ValueError, match="damping_floor must be ≥ 0 and needs structure 'matched'"):
         lemurs.create_policy("self_attention", "fixed_swapping", structure="paper", damping_floor=0.5)
+
+
+@pytest.mark.parametrize("task", list_tasks())
+def test_own_gains_add_the_experts_own_terms(task):
+    """With ``own_gains`` and the same backbone weights, u gains exactly ``−k (p − p̄) − c v``
+    and H gains ``½ k Σ‖p − p̄‖²`` (k, c set by hand); R stays PSD, the deployment still equals
+    the centralised u, and the executed dH/dt (finite differences) stays ≤ 0."""
+    plain = matched_policy("self_attention", task, 4, seed=5)
+    gained = lemurs.create_policy("self_attention", task, robots=4, structure="matched", own_gains=True).double()
+    missing, unexpected = gained.load_state_dict(plain.state_dict(), strict=False)
+    assert sorted(missing) == ["own_damping_raw", "own_stiffness_raw"] and not unexpected
+    stiffness, damping = 0.8, 1.3
+    with torch.no_grad():  # softplus⁻¹
+        gained.own_stiffness_raw.fill_(torch.tensor(stiffness).expm1().log().item())
+        gained.own_damping_raw.fill_(torch.tensor(damping).expm1().log().item())
+    state, goal = random_states(plain, batch=2, seed=5)
+    offset, velocity = state[..., :2] - goal[..., :2], state[..., 2:]
+    with torch.no_grad():
+        difference = gained.control(state, goal) - plain.control(state, goal)
+        assert torch.allclose(difference, -stiffness * offset - damping * velocity, atol=1e-9)
+        energy_gain = gained.energy(state, goal) - plain.energy(state, goal)
+        assert torch.allclose(energy_gain, 0.5 * stiffness * offset.pow(2).sum((1, 2)), atol=1e-9)
+        single = state[:1]
+        assert torch.allclose(DistributedTeam(gained).control(single, goal[:1]), gained.control(single, goal[:1]), atol=1e-10)
+        field = executed_field(gained, state, goal)
+        epsilon = 1e-6
+        rate = (gained.energy(state + epsilon * field, goal) - gained.energy(state - epsilon * field, goal)) / (2 * epsilon)
+    assert (rate <= 1e-5).all()
+    _, dissipation = gained.dense_operators(state[:1], goal[:1])
+    assert torch.linalg.eigvalsh(dissipation).min() >= -1e-10
+    with pytest.raises(ValueError, match="own_gains needs structure 'matched'"):
+        lemurs.create_policy("self_attention", task, structure="paper", own_gains=True)
