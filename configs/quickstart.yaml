@@ -3,8 +3,9 @@
 # Smaller batches (50 windows), a new batch every step and a 10x larger learning rate than the
 # paper protocol (configs/experiments/fixed_swapping-self_attention.yaml), 2 000 steps, a few
 # minutes on a 2-core CPU. The recipe is the best combination measured in closed loop
-# (configs/sweeps/closed_loop_levers.yaml, docs/results.md): the matched head with its
-# potential anchored at the goals, batches that mix teams of 8 and 16 robots into the n = 4
+# (configs/sweeps/closed_loop_levers.yaml, closed_loop_own_gains.yaml, docs/results.md): the
+# matched head with its potential anchored at the goals and every robot's own learned spring to
+# its goal and damping, batches that mix teams of 8 and 16 robots into the n = 4
 # windows, and the best checkpoint chosen by the final distance to the goals after 10 s at
 # n = 4 and 12 (val_final_distance), not by the 5-sample window loss.
 seed_everything: 0
@@ -30,6 +31,7 @@ model:
   backbone_options: null
   structure: matched         # the executed closed loop is port-Hamiltonian (spec §3.1)
   anchor: deviation          # U = 0 and u = 0 with every robot on its goal
+  own_gains: true            # every robot's own learned spring to its goal and damping
   j_form: null
   hops: 1
   dynamics: robots
