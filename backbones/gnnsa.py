@@ -6,10 +6,9 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from . import register_backbone
 from .base import TokenSet
-from .gnn import GNN
-from .self_attention import SelfAttentionLayer
+from .layers import GraphShiftLayer, SelfAttentionLayer
+from .registry import register_backbone
 
 #: Token features the attention reads: the relative state ``Δx`` (the first 4 features of
 #: both the R/J tokens and the H tokens, spec §3).
@@ -37,7 +36,7 @@ def self_token_attention(layer: SelfAttentionLayer, features: Tensor, mask: Tens
 
 
 @register_backbone("gnnsa")
-class GNNSA(GNN):
+class GNNSA(GraphShiftLayer):
     r"""The GNN filter with a graph shift weighted by one self-attention layer.
 
     .. math::
@@ -45,8 +44,8 @@ class GNNSA(GNN):
         \tilde S_i = S_i \odot \operatorname{reshape}(w_i, n, n),\qquad
         Y_i = \alpha\big(W \operatorname{vec}(\tilde S_i X_i)\big)
 
-    with ``S_i`` the ego's graph shift (:func:`~lemurs.backbones.gnn.relative_graph_shift`)
-    and ``SA`` one :class:`~lemurs.backbones.self_attention.SelfAttentionLayer` over the
+    with ``S_i`` the ego's graph shift (:func:`~lemurs.backbones.layers.relative_graph_shift`)
+    and ``SA`` one :class:`~lemurs.backbones.layers.SelfAttentionLayer` over the
     4 state features of the ego's tokens: ``Q, K, V = A_{Q,K,V} Δx`` (three 8 × 4
     matrices), the attention map ``softmax(β(Q)ᵀβ(K)/sqrt(|S_i|))`` masked to the tokens
     of ``S_i``, and the output matrix ``A_Z`` (8 → n², the paper's 8 × 16 at n = 4).

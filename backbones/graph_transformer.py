@@ -2,61 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor, nn
 
-from . import register_backbone
 from .base import Backbone, TokenSet
-
-TOKEN_GRAPH_PATTERNS = ("complete", "star")
-#: Scale of the output map's initial weights relative to PyTorch's default U(±1/sqrt(fan_in)).
-OUTPUT_GAIN = 0.25
-
-
-def check_graph_options(name: str, pattern: str, **sizes: int) -> None:
-    """Clear errors for the options the PyG backbones share."""
-    if pattern not in TOKEN_GRAPH_PATTERNS:
-        raise ValueError(
-            f"backbone {name!r}: unknown token-graph pattern {pattern!r}; valid patterns: {', '.join(TOKEN_GRAPH_PATTERNS)}"
-        )
-    for option, value in sizes.items():
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"backbone {name!r}: {option} must be a positive integer, got {value!r}")
-
-
-def reset_output_layer(layer: nn.Linear, gain: float = OUTPUT_GAIN) -> None:
-    """Initialise the final per-token map at ``gain`` times PyTorch's default scale, bias zero.
-
-    **Decision**: the head squares and multiplies the encodings (``Z = B Bᵀ``, the quadratic
-    ``H``), so the untrained flow grows fast with their scale. At the default scale the
-    untrained policies have flows of 2–1000 m/s² at the task starts (n = 4 and 16), and the
-    graph transformer's Euler rollouts (T = 0.04 s) of fixed swapping diverge within 20–105
-    steps; at a quarter of it the flows are of the self-attention encoder's order (below
-    5 m/s²) and every untrained 250-step rollout stays finite, for n = 4 and 16 on all
-    three tasks.
-    """
-    bound = gain / math.sqrt(layer.in_features)
-    nn.init.uniform_(layer.weight, -bound, bound)
-    if layer.bias is not None:
-        nn.init.zeros_(layer.bias)
-
-
-def token_nodes(tokens: TokenSet) -> Tensor:
-    """Node features of the flattened token graph: the token features and a self-token flag.
-
-    The flag (1 for the ego's own token ``Δx_ii``, 0 for the neighbour tokens ``Δx_ij``)
-    tells the layers, which treat all nodes alike, which token carries the goal offset.
-
-    Shapes:
-        output: ``[N * S, F + 1]`` (padding rows zero)
-    """
-    egos, slots, _ = tokens.features.shape
-    is_self = torch.zeros(egos, slots, 1, dtype=tokens.features.dtype, device=tokens.features.device)
-    is_self[:, 0] = 1.0
-    return torch.cat([tokens.features, is_self], dim=-1).flatten(0, 1)
-
+from .layers import check_graph_options, reset_output_layer, token_nodes
+from .registry import register_backbone
 
 @register_backbone("graph_transformer", aliases=("transformer_conv",))
 class GraphTransformer(Backbone):

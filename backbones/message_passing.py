@@ -5,9 +5,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from . import register_backbone
 from .base import Backbone, TokenSet
-from .graph_transformer import check_graph_options, reset_output_layer, token_nodes
+from .layers import check_graph_options, reset_output_layer, token_nodes
+from .registry import register_backbone
 
 
 @register_backbone("message_passing", aliases=("graph_conv",))
@@ -27,9 +27,9 @@ class MessagePassingEncoder(Backbone):
     (``N(k)`` includes ``k``: the token graphs carry self loops). On the star, the first
     layer gathers the neighbourhood into the self token and the second carries it back to
     every neighbour token. Nodes start as the token features plus a self-token flag
-    (:func:`~lemurs.backbones.graph_transformer.token_nodes`); a final per-token linear map
+    (:func:`~lemurs.backbones.layers.token_nodes`); a final per-token linear map
     gives ``out_features`` (initialised small,
-    :func:`~lemurs.backbones.graph_transformer.reset_output_layer`). **Decision**: mean
+    :func:`~lemurs.backbones.layers.reset_output_layer`). **Decision**: mean
     rather than sum, so the scale of the encodings does not grow with the neighbourhood
     size when a policy trained on a small team runs on a large or dense one. The defaults
     give 2890 parameters for a policy (gyrator J).

@@ -2,80 +2,12 @@
 
 from __future__ import annotations
 
-import torch
-import torch.nn.functional as F
-from torch import Tensor, nn
-
-from . import register_backbone
-from .base import Backbone, TokenSet
-
-#: Standard deviation of the initial weights of the baselines' layer (the authors' 0.01).
-INITIAL_WEIGHT_STD = 0.01
-#: Key of the relative team slots in a :class:`TokenSet`'s cache (shared by R, J and H).
-_SLOTS_KEY = "team_slots"
-
-
-def team_slots(tokens: TokenSet) -> Tensor:
-    """Relative team slot of every token: ``k = (member − ego) mod n``.
-
-    Slot ``k`` of ego ``i`` holds robot ``(i + k) mod n``; padding tokens get the extra slot
-    ``n``, which :func:`place_in_team_slots` discards. Cached on the token set, so the R, J
-    and H encoders of one evaluation compute it once.
-
-    Shapes:
-        output: ``[N, S]`` (long, values ``0..n``)
-    """
-    if _SLOTS_KEY not in tokens._cache:
-        robots = tokens.num_robots
-        member = tokens.member_robot
-        slots = (member - member[:, :1]) % robots
-        tokens._cache[_SLOTS_KEY] = torch.where(tokens.mask, slots, robots)
-    return tokens._cache[_SLOTS_KEY]
-
-
-def place_in_team_slots(features: Tensor, slots: Tensor, robots: int) -> Tensor:
-    """Scatter each ego's tokens into its ``n`` relative team slots.
-
-    Robots outside the ego's neighbourhood ``S_i`` (and padding) stay zero tokens.
-
-    Shapes:
-        features: ``[N, S, F]``; slots: ``[N, S]`` from :func:`team_slots`
-        output: ``[N, n, F]``
-    """
-    egos, _, width = features.shape
-    placed = features.new_zeros(egos, robots + 1, width)
-    placed = placed.scatter(1, slots.unsqueeze(-1).expand(-1, -1, width), features)
-    return placed[:, :robots]
-
-
-def gather_from_team_slots(encoded: Tensor, slots: Tensor) -> Tensor:
-    """The inverse of :func:`place_in_team_slots`: each token takes its slot's encoding.
-
-    Padding tokens (slot ``n``) take the encoding of slot ``n − 1``: the head ignores
-    padding encodings.
-
-    Shapes:
-        encoded: ``[N, n, D]``; slots: ``[N, S]`` from :func:`team_slots`
-        output: ``[N, S, D]``
-    """
-    index = slots.clamp(max=encoded.shape[1] - 1).unsqueeze(-1).expand(-1, -1, encoded.shape[-1])
-    return encoded.gather(1, index)
-
-
-def check_team_size_argument(name: str, team_size: int | None) -> int:
-    """Fixed-size baselines need ``team_size``; a clear error when it is missing or invalid."""
-    if team_size is None:
-        raise ValueError(
-            f"backbone {name!r} is sized by the team (paper Appendix): pass team_size, the number of robots "
-            f"it is built for (lemurs.create_policy passes the task's team size)"
-        )
-    if isinstance(team_size, bool) or not isinstance(team_size, int) or team_size < 1:
-        raise ValueError(f"backbone {name!r}: team_size must be a positive integer, got {team_size!r}")
-    return team_size
+from .layers import TeamSlotLayer
+from .registry import register_backbone
 
 
 @register_backbone("mlp")
-class MLP(Backbone):
+class MLP(TeamSlotLayer):
     r"""One bias-free dense layer over the whole team, as seen from each ego.
 
     For ego ``i`` the tokens of all ``n`` robots are placed in ``n`` slots by robot index
@@ -109,35 +41,3 @@ class MLP(Backbone):
         input: :class:`TokenSet` with features ``[N, S, F]`` of teams of ``n`` robots
         output: ``[N, S, D]`` (padding rows arbitrary; the head ignores them)
     """
-
-    any_team_size = False
-    default_j_form = "general"
-
-    def __init__(self, in_features: int, out_features: int, *, role: str = "R", team_size: int | None = None) -> None:
-        team_size = check_team_size_argument(getattr(type(self), "registry_name", type(self).__name__), team_size)
-        super().__init__(in_features, out_features, role=role, team_size=team_size)
-        self.layer = nn.Linear(in_features * team_size, out_features * team_size, bias=False)
-        self.reset_parameters()
-
-    def reset_parameters(self) -> None:
-        nn.init.normal_(self.layer.weight, mean=0.0, std=INITIAL_WEIGHT_STD)
-
-    def mix(self, tokens: TokenSet, placed: Tensor) -> Tensor:
-        """What the layer sees: the slot matrix itself (the GNN pre-multiplies it by a shift).
-
-        Shapes:
-            placed: ``[N, n, F]``; output: ``[N, n, F]``
-        """
-        return placed
-
-    def forward(self, tokens: TokenSet) -> Tensor:
-        self.check_team_size(tokens)
-        robots = self.team_size
-        slots = team_slots(tokens)
-        placed = place_in_team_slots(tokens.features, slots, robots)
-        mixed = self.mix(tokens, placed)
-        encoded = F.silu(self.layer(mixed.flatten(1))).view(-1, robots, self.out_features)
-        return gather_from_team_slots(encoded, slots)
-
-    def extra_repr(self) -> str:
-        return f"{super().extra_repr()}, team_size={self.team_size}"

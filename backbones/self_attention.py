@@ -4,71 +4,11 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
-from . import register_backbone
 from .base import Backbone, TokenSet
-
-
-class SelfAttentionLayer(nn.Module):
-    r"""One masked self-attention layer over each ego's tokens.
-
-    .. math::
-        Q = A_Q X,\; K = A_K X,\; V = A_V X,\quad
-        S = \beta(Q)^\top \beta(K) / \sqrt{|S_i|},\quad
-        Y = \gamma(\beta(V)\,\mathrm{softmax}(S)^\top),\quad X' = \alpha(A_Z Y)
-
-    with ``β = sigmoid`` and ``γ = α = swish``, no biases. **Decision** (spec §3): the
-    attention map is token × token (``|S_i| × |S_i|``), softmax over the keys, masked to the
-    ego's real tokens. ``A_Q, A_K, A_V`` are stored as one fused ``[3r, h]`` matrix; the
-    parameter count is the paper's ``3 r h + d r``.
-
-    Args:
-        in_features: ``h``, features per token in.
-        attention_features: ``r``, width of queries, keys and values.
-        out_features: ``d``, features per token out.
-
-    Shapes:
-        input: features ``[N, S, h]``, mask ``[N, S]``
-        output: ``[N, S, d]``
-    """
-
-    def __init__(self, in_features: int, attention_features: int, out_features: int) -> None:
-        super().__init__()
-        self.attention_features = attention_features
-        self.query_key_value = nn.Linear(in_features, 3 * attention_features, bias=False)
-        self.output = nn.Linear(attention_features, out_features, bias=False)
-        self.reset_parameters()
-
-    def reset_parameters(self) -> None:
-        """PyTorch's default U(±1/sqrt(fan_in)) (spec §3: not the release's N(0, 1))."""
-        self.query_key_value.reset_parameters()
-        self.output.reset_parameters()
-
-    @staticmethod
-    def masking(mask: Tensor, dtype: torch.dtype) -> tuple[Tensor, Tensor]:
-        """Per-ego score scale ``1/sqrt(|S_i|)`` ``[N, 1, 1]`` and additive key mask ``[N, 1, S]``.
-
-        Computed once per forward and shared by every layer of a stack.
-        """
-        scale = mask.sum(dim=1).clamp(min=1).to(dtype).rsqrt()[:, None, None]
-        bias = torch.zeros(mask.shape, dtype=dtype, device=mask.device).masked_fill(~mask, float("-inf"))
-        return scale, bias.unsqueeze(1)
-
-    def attention(self, features: Tensor, mask: Tensor, masking: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
-        """The attention map ``softmax(S)`` ``[N, S, S]`` and the squashed values ``β(V)``."""
-        scale, bias = masking if masking is not None else self.masking(mask, features.dtype)
-        query, key, value = torch.sigmoid(self.query_key_value(features)).chunk(3, dim=-1)
-        scores = torch.bmm(query * scale, key.transpose(1, 2)) + bias
-        return torch.softmax(scores, dim=-1), value
-
-    def forward(self, features: Tensor, mask: Tensor, masking: tuple[Tensor, Tensor] | None = None) -> Tensor:
-        """Padding rows are not zeroed here (keys are masked, so they never reach real
-        tokens); :class:`SelfAttention` zeroes them once at the end."""
-        weights, value = self.attention(features, mask, masking)
-        return F.silu(self.output(F.silu(torch.bmm(weights, value))))
+from .layers import SelfAttentionLayer
+from .registry import register_backbone
 
 
 @register_backbone("self_attention", aliases=("lemurs",))

@@ -220,7 +220,7 @@ def test_baseline_layer_sizes():
 
 # -- the baselines' structure -------------------------------------------------------------------------
 def test_mlp_places_tokens_by_robot_index_relative_to_the_ego():
-    from lemurs.backbones.mlp import place_in_team_slots, team_slots
+    from lemurs.backbones.layers import place_in_team_slots, team_slots
 
     rj, _ = real_tokens("fixed_swapping", 6, batch=2)
     placed = place_in_team_slots(rj.features, team_slots(rj), 6)
@@ -235,7 +235,7 @@ def test_mlp_places_tokens_by_robot_index_relative_to_the_ego():
 
 
 def test_gnn_shift_is_the_adjacency_of_the_neighbourhood_in_relative_slots():
-    from lemurs.backbones.gnn import relative_graph_shift
+    from lemurs.backbones.layers import relative_graph_shift
 
     rj, _ = real_tokens("time_varying_swapping", 6, batch=2, seed=3)
     shift = relative_graph_shift(rj)
@@ -305,7 +305,7 @@ def test_gnnsa_attention_is_owned_by_r_and_shared_with_j_and_h():
 
 
 def test_gnnsa_attention_weights_the_graph_shift_only_on_its_edges():
-    from lemurs.backbones.gnn import relative_graph_shift
+    from lemurs.backbones.layers import relative_graph_shift
 
     torch.manual_seed(0)
     rj, _ = real_tokens("time_varying_swapping", 6, batch=2, seed=3)
@@ -323,7 +323,7 @@ def test_gnnsa_attention_weights_the_graph_shift_only_on_its_edges():
 
 def test_gnnsa_attention_is_the_self_token_row_of_the_self_attention_layer():
     from lemurs.backbones.gnnsa import self_token_attention
-    from lemurs.backbones.self_attention import SelfAttentionLayer
+    from lemurs.backbones.layers import SelfAttentionLayer
 
     torch.manual_seed(0)
     rj, _ = real_tokens("flocking", 8, batch=2, seed=1)
