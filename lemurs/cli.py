@@ -16,7 +16,7 @@ from typing import Sequence
 # arguments after the verb) and returns a process exit code.
 VERBS: dict[str, tuple[str, str]] = {
     "generate": ("lemurs.data:generate_main", "generate (or reuse) a cached demonstration dataset"),
-    "cache": ("lemurs.cache:main", "list the dataset cache with sizes, or clear it (all, or by --task/--robots)"),
+    "cache": ("lemurs.data.cache:main", "list the dataset cache with sizes, or clear it (all, or by --task/--robots)"),
     "fit": ("lemurs.training:cli_main", "train a policy (LightningCLI; --help for every option)"),
     "validate": ("lemurs.training:cli_main", "validate a checkpoint on the evaluation windows"),
     "test": ("lemurs.training:cli_main", "test a checkpoint on the evaluation windows"),

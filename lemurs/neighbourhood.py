@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
-from lemurs.tasks.common import Graph
+from lemurs.tasks.graphs import Graph
 
 
 def padded_neighbourhoods(graph: Graph) -> tuple[Tensor, Tensor, Tensor]:

@@ -1073,7 +1073,7 @@ STARTING_ACTIONS = ("run", "resume", "restart", "rerun")
 def check_plans(plans: Sequence[RunPlan], runs_dir: Path, spec_path: Any = None, only_if_all_fail: bool = False) -> None:
     """Raise :class:`SweepSpecError` naming the first run whose options ``lemurs fit`` would reject
     (with ``only_if_all_fail``, only when every run would)."""
-    from lemurs.fit_check import check_fit_arguments
+    from lemurs.training.fit_check import check_fit_arguments
 
     if not plans:
         return

@@ -12,7 +12,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from lemurs.tasks.common import STATE_DIM, _squared_norm, _upper_pairs
+from lemurs.tasks.base import STATE_DIM
+from lemurs.tasks.graphs import _squared_norm, _upper_pairs
 
 
 def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from . import register_task
-from .common import Graph, SwappingTask, ring_graph, ring_pairs
+from .graphs import Graph, ring_graph, ring_pairs
+from .registry import register_task
+from .swapping import SwappingTask
 
 
 @register_task("fixed_swapping")
@@ -13,7 +14,7 @@ class FixedSwappingTask(SwappingTask):
     """Fixed swapping: robots in two columns swap sides; the graph is the ring i ↔ (i ± 1) mod n.
 
     Starts, goals and the two expert variants (``release`` default, ``paper``) are those of
-    :class:`~lemurs.tasks.common.SwappingTask`; the sums run over the ring neighbours:
+    :class:`~lemurs.tasks.swapping.SwappingTask`; the sums run over the ring neighbours:
 
     * release: u_i = −0.8 (p_i − p̄_i) − v_i + Σ_{j = i ± 1} w_ij,
       w_ij,k = (z_k / ‖z‖_σ)(z_k / sqrt(1 + 0.1‖z‖²)) for ‖z‖ < 2, z = p_j − p_i;

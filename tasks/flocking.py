@@ -8,8 +8,9 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
-from . import register_task
-from .common import Graph, Task, check_positive_int, disk_graph, disk_pairs, sigma_norm_of_distance
+from .base import Task, check_positive_int, sigma_norm_of_distance
+from .graphs import Graph, disk_graph, disk_pairs
+from .registry import register_task
 
 
 @register_task("flocking")

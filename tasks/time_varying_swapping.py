@@ -7,15 +7,16 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
-from . import register_task
-from .common import Graph, SwappingTask, disk_graph, disk_pairs
+from .graphs import Graph, disk_graph, disk_pairs
+from .registry import register_task
+from .swapping import SwappingTask
 
 
 @register_task("time_varying_swapping")
 class TimeVaryingSwappingTask(SwappingTask):
     """Swapping with a time-varying communication graph (spec §2.2).
 
-    Starts, goals and the expert variants as :class:`~lemurs.tasks.common.SwappingTask`,
+    Starts, goals and the expert variants as :class:`~lemurs.tasks.swapping.SwappingTask`,
     with neighbours recomputed from the current positions at every step:
     N_i(t) = {j : ‖p_i(t) − p_j(t)‖ < l}, l = 2.4 m.
 

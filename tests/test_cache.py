@@ -8,8 +8,9 @@ from pathlib import Path
 import pytest
 
 from lemurs import cli
-from lemurs.cache import format_size
-from lemurs.data import DemonstrationDataModule, generate_dataset, generate_main
+from lemurs.data.cache import format_size
+from lemurs.data import generate_dataset, generate_main
+from lemurs.training import DemonstrationDataModule
 
 SMALL = {"trajectories": 3, "samples": 12, "progress": False}
 

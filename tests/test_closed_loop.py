@@ -15,8 +15,8 @@ import torch
 
 import lemurs
 from lemurs.checkpoints import load_policy, read_checkpoint, save_policy
-from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
-from lemurs.data import DemonstrationDataModule
+from lemurs.training.closed_loop import ExpertRelabelling, closed_loop_distance
+from lemurs.training import DemonstrationDataModule
 from lemurs.evaluate import evaluate
 from lemurs.training import ConfigError, LemursModule, fit, window_loss
 

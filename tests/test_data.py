@@ -129,7 +129,7 @@ def test_cache_hit_does_not_regenerate(tmp_path, small_dataset, monkeypatch):
     def must_not_run(*args, **kwargs):
         raise AssertionError("regenerated a cached dataset")
 
-    monkeypatch.setattr(data, "generate_demonstrations", must_not_run)
+    monkeypatch.setattr(data.dataset, "generate_demonstrations", must_not_run)
     again = generate_dataset("fixed_swapping", **SMALL, cache_dir=tmp_path, progress=False)
     assert again.path == small_dataset.path
     assert again.metadata["created"] == small_dataset.metadata["created"]
@@ -269,7 +269,7 @@ def locate(window, trajectories):
 
 
 def make_datamodule(tmp_path, **options):
-    from lemurs.data import DemonstrationDataModule
+    from lemurs.training import DemonstrationDataModule
 
     settings = dict(
         task="fixed_swapping", robots=4, trajectories=6, samples=40, batch_size=8, resample_every=3,

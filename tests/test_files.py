@@ -99,9 +99,10 @@ def test_no_other_module_replaces_files_by_itself() -> None:
 
 
 def test_finite_or_none_has_one_home() -> None:
-    from lemurs import evaluate, loggers, metrics, training
+    from lemurs import evaluate, metrics
+    from lemurs.training import loggers, summary
 
-    assert training.finite_or_none is metrics.finite_or_none
+    assert summary.finite_or_none is metrics.finite_or_none
     assert evaluate.finite_or_none is metrics.finite_or_none
     assert not hasattr(loggers, "finite_or_none")
     finite_or_none = metrics.finite_or_none

@@ -14,14 +14,9 @@ import torch
 
 from lemurs.registry import UnknownNameError
 from lemurs.tasks import Task, create_task, list_tasks
-from lemurs.tasks import common, distances
-from lemurs.tasks.common import (
-    Graph,
-    disk_graph,
-    disk_pairs,
-    ring_graph,
-    robot_dynamics,
-)
+from lemurs.tasks import distances, graphs
+from lemurs.tasks.base import robot_dynamics
+from lemurs.tasks.graphs import Graph, disk_graph, disk_pairs, ring_graph
 from lemurs.tasks.distances import demonstration_metrics, min_inter_robot_distance
 
 TASKS = list_tasks()  # a task registered later is picked up by every task-parametrised test
@@ -302,7 +297,7 @@ def test_large_teams_use_the_cell_list(monkeypatch, name):
     def no_brute_force(*args, **kwargs):
         raise AssertionError("brute force used for a large team")
 
-    monkeypatch.setattr(common, "_disk_pairs_bruteforce", no_brute_force)
+    monkeypatch.setattr(graphs, "_disk_pairs_bruteforce", no_brute_force)
     task = create_task(name, robots=1024)
     state, goal = task.sample_initial(1, torch.Generator().manual_seed(0))
     state[..., :2] = torch.rand(1, 1024, 2, generator=torch.Generator().manual_seed(1)) * 40

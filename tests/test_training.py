@@ -25,7 +25,7 @@ import torch
 import lemurs
 from lemurs import head
 from lemurs.checkpoints import load_policy, read_checkpoint
-from lemurs.loggers import StepRowWriter, resolve_wandb_mode
+from lemurs.training.loggers import StepRowWriter, resolve_wandb_mode
 from lemurs.training import (
     SUMMARY_KEYS,
     ConfigError,

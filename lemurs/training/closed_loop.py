@@ -7,7 +7,7 @@
   windows from the states it visits with the task's expert (DAgger-style: the expert's own
   closed loop from each visited state), and keeps the latest ones for training.
 
-Plain torch; the LightningModule (:mod:`lemurs.training`) calls these.
+Plain torch; the LightningModule (:mod:`lemurs.training.module`) calls these.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """``lemurs cache list | clear``: what the dataset cache holds, and removing it.
 
-The cache (``$LEMURS_DATA_DIR`` or ``~/.cache/lemurs/datasets``, see :mod:`lemurs.data`) holds
+The cache (``$LEMURS_DATA_DIR`` or ``~/.cache/lemurs/datasets``, see :mod:`lemurs.data.dataset`) holds
 one folder per generated dataset. ``list`` prints each with its task, team size, trajectories,
 samples, seed, size and creation time, and the total. ``clear`` removes the entries matching
 ``--task`` / ``--robots`` / ``--variant`` / ``--seed``; removing every entry (no filter) needs
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
-from lemurs.data import DATA_FILE, METADATA_FILE, default_cache_dir
+from lemurs.data.dataset import DATA_FILE, METADATA_FILE, default_cache_dir
 
 LEFTOVER_PREFIXES = (".tmp-", ".old-")
 
@@ -51,7 +51,7 @@ def format_size(size: float) -> str:
 
 
 def cache_entries(cache_dir: str | os.PathLike | None = None) -> list[CacheEntry]:
-    """The dataset folders under ``cache_dir`` (default :func:`lemurs.data.default_cache_dir`), by name."""
+    """The dataset folders under ``cache_dir`` (default :func:`lemurs.data.dataset.default_cache_dir`), by name."""
     root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     if not root.is_dir():
         return []

@@ -35,7 +35,7 @@ class RunAlreadyFinished(Exception):
 def refuse_finished_run(run: Any, max_steps: Any, summary_file: str) -> None:
     """Raise :class:`RunAlreadyFinished` when a resumed ``run`` with a summary is at ``max_steps``.
 
-    ``run`` is a :class:`lemurs.training.RunDirectory`.
+    ``run`` is a :class:`lemurs.training.run_directory.RunDirectory`.
     """
     if not run.resumed or run.checkpoint is None or not isinstance(max_steps, int) or max_steps <= 0:
         return

@@ -7,8 +7,9 @@ from typing import Sequence
 
 from jsonargparse import ArgumentError
 
-from lemurs.fit_help import explain_parse_error, parser_options
-from lemurs.training import ArgumentsChecked, ConfigError, LemursCLI
+from lemurs.training.errors import ArgumentsChecked, ConfigError
+from lemurs.training.fit_help import explain_parse_error, parser_options
+from lemurs.training.lightning_cli import LemursCLI
 
 __all__ = ["check_fit_arguments"]
 

@@ -1,0 +1,288 @@
+"""The task interface (spec §1): double-integrator dynamics and the :class:`Task` base class.
+
+Contents:
+
+* Robot dynamics and its port-Hamiltonian description (spec §1): :func:`robot_dynamics`,
+  :func:`robot_hamiltonian` and the per-robot matrices ``J_s``, ``R_s``, ``F_s``.
+* :class:`Task` — the interface every task implements. The communication graphs it builds
+  (:class:`~lemurs.tasks.graphs.Graph`, ring and disk graphs) are in :mod:`lemurs.tasks.graphs`;
+  what the two swapping tasks share in :mod:`lemurs.tasks.swapping`.
+* Distances between robots over trajectories and the metrics of demonstrations live in
+  :mod:`lemurs.tasks.distances`.
+
+Conventions: a *state* is ``[batch, robots, 4]`` = (position x, y, velocity x, y), float32;
+trajectories are time first, ``[samples, batch, robots, 4]``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import torch
+from torch import Tensor
+
+from .graphs import Graph
+
+__all__ = [
+    "CONTROL_DIM",
+    "SIGMA_NORM_EPSILON",
+    "STATE_DIM",
+    "Task",
+    "check_positive_int",
+    "robot_dissipation",
+    "robot_dynamics",
+    "robot_hamiltonian",
+    "robot_input_matrix",
+    "robot_interconnection",
+    "sigma_norm",
+    "sigma_norm_of_distance",
+]
+
+# ---------------------------------------------------------------------------------------
+# Robot dynamics (spec §1)
+# ---------------------------------------------------------------------------------------
+
+STATE_DIM = 4
+CONTROL_DIM = 2
+#: ε of the σ-norm used by every expert (spec §2.3, §2.4).
+SIGMA_NORM_EPSILON = 0.1
+
+
+def robot_dynamics(state: Tensor, control: Tensor) -> Tensor:
+    """Open-loop double integrator of every robot: ṗ = v, v̇ = u (spec §1).
+
+    Shapes:
+        state: ``[..., robots, 4]`` (position, velocity); control: ``[..., robots, 2]``
+        returns: ``[..., robots, 4]``, d state / dt = ``[v, u]``
+    """
+    return torch.cat([state[..., 2:4], control], dim=-1)
+
+
+def robot_hamiltonian(state: Tensor) -> Tensor:
+    """Open-loop Hamiltonian H_s = Σ_i ½‖v_i‖² (kinetic energy, unit mass; spec §1).
+
+    Shapes:
+        state: ``[batch, robots, 4]`` → ``[batch]``
+    """
+    velocity = state[..., 2:4]
+    return 0.5 * velocity.pow(2).sum(dim=(-1, -2))
+
+
+def robot_interconnection(dtype: torch.dtype = torch.float32, device: Any = None) -> Tensor:
+    """Per-robot J_s = [[0, I], [−I, 0]] (4 × 4, skew-symmetric)."""
+    eye = torch.eye(2, dtype=dtype, device=device)
+    zero = torch.zeros(2, 2, dtype=dtype, device=device)
+    return torch.cat([torch.cat([zero, eye], 1), torch.cat([-eye, zero], 1)], 0)
+
+
+def robot_dissipation(dtype: torch.dtype = torch.float32, device: Any = None) -> Tensor:
+    """Per-robot R_s = 0 (4 × 4): the double integrator has no damping."""
+    return torch.zeros(4, 4, dtype=dtype, device=device)
+
+
+def robot_input_matrix(dtype: torch.dtype = torch.float32, device: Any = None) -> Tensor:
+    """Per-robot F_s = [0; I] (4 × 2): the control enters the velocity rows."""
+    return torch.cat([torch.zeros(2, 2, dtype=dtype, device=device), torch.eye(2, dtype=dtype, device=device)], 0)
+
+
+def sigma_norm(vector: Tensor, epsilon: float = SIGMA_NORM_EPSILON) -> Tensor:
+    """σ-norm ‖z‖_σ = (sqrt(1 + ε‖z‖²) − 1)/ε over the last axis (spec §2.3).
+
+    **Decision**: computed in the algebraically equal, cancellation-free form
+    ‖z‖² / (sqrt(1 + ε‖z‖²) + 1), so float32 stays accurate for nearby robots.
+
+    Shapes:
+        vector: ``[..., 2]`` → ``[...]``
+    """
+    squared = vector.pow(2).sum(-1)
+    return squared / (torch.sqrt(1.0 + epsilon * squared) + 1.0)
+
+
+def sigma_norm_of_distance(distance: float, epsilon: float = SIGMA_NORM_EPSILON) -> float:
+    """σ-norm of a scalar distance (for constants such as d_σ and r_σ)."""
+    return (math.sqrt(1.0 + epsilon * distance**2) - 1.0) / epsilon
+
+
+# ---------------------------------------------------------------------------------------
+# The Task interface
+# ---------------------------------------------------------------------------------------
+
+
+def check_positive_int(value: Any, what: str) -> int:
+    """``value`` if it is a positive integer (not a bool), else a ValueError naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{what} must be a positive integer, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{what} must be a positive integer, got {value}")
+    return value
+
+
+class Task:
+    """A multi-robot task: robots, starts, goals, communication graph and expert (spec §2).
+
+    Concrete tasks subclass this and implement :meth:`sample_initial`, :meth:`graph` and
+    :meth:`expert_control` (and :meth:`sample_evaluation_initial` when evaluation starts
+    differ). Plain Python: nothing here knows about learning.
+
+    Args:
+        robots: team size n (≥ 2; swapping tasks need it even).
+        variant: which expert, one of :attr:`variants` (``"release"`` by default).
+        step: Euler step T of the expert closed loop, seconds (> 0).
+        samples: samples K per demonstration (> 0).
+
+    **Decision**: a trajectory of K samples holds the start and K − 1 Euler steps, i.e. it
+    spans (K − 1)·T; ``[samples, ...]`` tensors therefore come from
+    ``simulate_expert(..., steps=samples - 1)``.
+
+    Attributes:
+        name: registry name; num_robots, step, samples, variant: the options;
+        time_varying: whether the graph depends on the state; state_dim = 4; control_dim = 2.
+        goal_layout: whether the goals form a layout the team rests in (every robot on its own
+            goal, zero velocity: swapping). Flocking's goal is the origin for everyone, its
+            spacing comes from the pair potential, so it has none. The matched head anchors
+            its potential at the goal layout where there is one (spec §3.1).
+        communication_range: the disk graph's range, ``None`` for a fixed graph (the matched
+            head fades its pair terms out before it, so H stays continuous when edges change).
+    """
+
+    name: ClassVar[str] = "task"
+    variants: ClassVar[tuple[str, ...]] = ("release", "paper")
+    time_varying: ClassVar[bool] = False
+    goal_layout: ClassVar[bool] = True
+    #: Range of a distance-based communication graph (metres); ``None`` for a fixed graph.
+    communication_range: ClassVar[float | None] = None
+    state_dim: ClassVar[int] = STATE_DIM
+    control_dim: ClassVar[int] = CONTROL_DIM
+
+    def __init__(self, robots: int = 4, variant: str = "release", step: float = 0.04, samples: int = 250) -> None:
+        if isinstance(robots, bool) or not isinstance(robots, int):
+            raise ValueError(f"{self.name}: robots must be an integer ≥ 2, got {robots!r}")
+        if robots < 2:
+            raise ValueError(f"{self.name}: robots must be at least 2 (a team), got {robots}")
+        if isinstance(step, bool) or not isinstance(step, (int, float)) or not math.isfinite(step) or step <= 0:
+            raise ValueError(f"{self.name}: step must be a positive number of seconds, got {step!r}")
+        check_positive_int(samples, f"{self.name}: samples")
+        if not isinstance(variant, str) or variant.strip().lower() not in self.variants:
+            raise ValueError(
+                f"{self.name}: unknown variant {variant!r}; valid variants: {', '.join(self.variants)}"
+            )
+        self.num_robots = robots
+        self.variant = variant.strip().lower()
+        self.step = float(step)
+        self.samples = samples
+
+    # -- options ----------------------------------------------------------------------
+    @property
+    def config(self) -> dict[str, Any]:
+        """The options, such that ``create_task(**task.config)`` rebuilds this task."""
+        return {
+            "name": self.name,
+            "robots": self.num_robots,
+            "variant": self.variant,
+            "step": self.step,
+            "samples": self.samples,
+        }
+
+    def with_robots(self, robots: int) -> "Task":
+        """The same task (same options) for another team size."""
+        options = {key: value for key, value in self.config.items() if key != "name"}
+        options["robots"] = robots
+        return type(self)(**options)
+
+    def __repr__(self) -> str:
+        options = ", ".join(f"{key}={value!r}" for key, value in self.config.items() if key != "name")
+        return f"{type(self).__name__}({options})"
+
+    # -- robot model (spec §1) -----------------------------------------------------------
+    @property
+    def J_s(self) -> Tensor:
+        """Per-robot interconnection [[0, I], [−I, 0]], ``[4, 4]``."""
+        return robot_interconnection()
+
+    @property
+    def R_s(self) -> Tensor:
+        """Per-robot dissipation (zeros), ``[4, 4]``."""
+        return robot_dissipation()
+
+    @property
+    def F_s(self) -> Tensor:
+        """Per-robot input matrix [0; I], ``[4, 2]``."""
+        return robot_input_matrix()
+
+    def H_s(self, state: Tensor) -> Tensor:
+        """Open-loop Hamiltonian Σ_i ½‖v_i‖², ``[B, n, 4] → [B]``."""
+        return robot_hamiltonian(state)
+
+    def robot_dynamics(self, state: Tensor, control: Tensor) -> Tensor:
+        """ṗ = v, v̇ = u; ``[B, n, 4], [B, n, 2] → [B, n, 4]``."""
+        return robot_dynamics(state, control)
+
+    # -- starts, graph, expert (implemented by the tasks) ---------------------------------
+    def sample_initial(self, batch: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
+        """Training starts and goals.
+
+        Shapes:
+            returns ``(state, goal)``, each ``[batch, robots, 4]`` float32; goal = [p̄, 0, 0]
+        """
+        raise NotImplementedError
+
+    def sample_evaluation_initial(
+        self, batch: int, generator: torch.Generator | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """Evaluation starts and goals (the training distribution unless a task says otherwise)."""
+        return self.sample_initial(batch, generator)
+
+    def graph(self, state: Tensor) -> Graph:
+        """Communication graph of every team in ``state`` ``[B, n, 4]`` (see :class:`Graph`)."""
+        raise NotImplementedError
+
+    def edge_weight(self, distance: Tensor) -> Tensor:
+        """The weighted adjacency ``A_ij`` of an edge of length ``distance`` (``[E] → [E]``).
+
+        Fixed graphs weigh every edge 1; distance-based graphs override this with the weight
+        their :meth:`graph` uses, so that learned energies see ``A_ij`` as the function of the
+        positions it is (the head differentiates through it).
+        """
+        return torch.ones_like(distance)
+
+    def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """The expert's control. Shapes: ``[B, n, 4], [B, n, 4] → [B, n, 2]``."""
+        raise NotImplementedError
+
+    def _check_state(self, state: Tensor, what: str = "state") -> None:
+        if state.dim() != 3 or state.shape[-1] != STATE_DIM:
+            raise ValueError(f"{self.name}: {what} must be [batch, robots, 4], got {list(state.shape)}")
+
+    def simulate_expert(
+        self, state: Tensor, goal: Tensor, steps: int, progress: bool | str = False
+    ) -> Tensor:
+        """Euler integration of the expert closed loop with the task's step T.
+
+        x_{k+1} = x_k + T · [v_k, u(x_k)], the graph recomputed from x_k at every step
+        (time-varying tasks; the ring is cached). Vectorised over teams and robots.
+
+        Args:
+            state: start ``[B, n, 4]``; goal: ``[B, n, 4]``; steps: number of Euler steps.
+            progress: show a tqdm bar (a string is used as its description).
+
+        Shapes:
+            returns ``[steps + 1, B, n, 4]`` (the start first)
+        """
+        self._check_state(state)
+        self._check_state(goal, "goal")
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise ValueError(f"{self.name}: steps must be a non-negative integer, got {steps!r}")
+        trajectory = state.new_empty((steps + 1, *state.shape))
+        trajectory[0] = state
+        current = state
+        iterator: Any = range(steps)
+        if progress:
+            from tqdm.auto import tqdm
+
+            iterator = tqdm(iterator, desc=progress if isinstance(progress, str) else self.name, delay=0.5, leave=False)
+        for index in iterator:
+            control = self.expert_control(current, goal)
+            current = current + self.step * robot_dynamics(current, control)
+            trajectory[index + 1] = current
+        return trajectory

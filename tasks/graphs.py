@@ -1,0 +1,275 @@
+"""Communication graphs (spec §2): the :class:`Graph` edge list and the ring and disk graphs.
+
+:func:`ring_graph` is cached and state independent; :func:`disk_graph` uses brute force for
+small teams and a vectorised cell list for large ones (plain torch).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+__all__ = ["CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_pairs", "neighbour_edges", "ring_graph", "ring_pairs"]
+
+
+@dataclass(frozen=True)
+class Graph:
+    """Communication graphs of a batch of teams of equal size, as one edge list.
+
+    Nodes are the flattened robots ``batch * robots``: robot ``i`` of team ``b`` is node
+    ``b * robots + i``. Edges follow PyG's ``edge_index`` convention, row 0 the source
+    (neighbour ``j``), row 1 the target (ego ``i``); the graph is undirected, so every
+    edge appears in both directions. Self loops are always present. Edges are sorted by
+    target, then source.
+
+    Shapes:
+        edge_index: ``[2, E]`` (long)
+        edge_weight: ``[E]``, the weighted adjacency ``A_ij`` (spec §2), self loops included
+    """
+
+    edge_index: Tensor
+    edge_weight: Tensor
+    batch_size: int
+    num_robots: int
+
+    @property
+    def num_nodes(self) -> int:
+        return self.batch_size * self.num_robots
+
+
+# ---------------------------------------------------------------------------------------
+# Graphs
+# ---------------------------------------------------------------------------------------
+
+#: Teams larger than this use the cell list in :func:`disk_pairs` (``method="auto"``).
+CELL_LIST_THRESHOLD = 64
+
+
+@lru_cache(maxsize=64)
+def _ring_pairs_cached(batch: int, robots: int, device: str) -> tuple[Tensor, Tensor]:
+    first = torch.arange(robots if robots > 2 else 1, device=device)  # n = 2: the single pair 0-1
+    second = (first + 1) % robots
+    low, high = torch.minimum(first, second), torch.maximum(first, second)
+    offsets = (torch.arange(batch, device=device) * robots).repeat_interleave(low.numel())
+    return low.repeat(batch) + offsets, high.repeat(batch) + offsets
+
+
+def ring_pairs(batch: int, robots: int, device: torch.device | str | None = None) -> tuple[Tensor, Tensor]:
+    """Each undirected ring edge i – (i + 1) mod n once, as (lower, higher) node ids.
+
+    Cached per ``(batch, robots, device)``; do not modify the tensors in place.
+
+    Shapes:
+        returns two ``[batch * n]`` tensors (``[batch]`` for n = 2)
+    """
+    return _ring_pairs_cached(int(batch), int(robots), str(torch.device(device or "cpu")))
+
+
+@lru_cache(maxsize=64)
+def _ring_graph_cached(batch: int, robots: int, device: str) -> Graph:
+    low, high = ring_pairs(batch, robots, device)
+    nodes = torch.arange(batch * robots, device=device)
+    source = torch.cat([low, high, nodes])
+    target = torch.cat([high, low, nodes])
+    permutation = torch.argsort(target * (batch * robots) + source)
+    edge_index = torch.stack([source[permutation], target[permutation]])
+    edge_weight = torch.ones(edge_index.shape[1], device=device)
+    return Graph(edge_index=edge_index, edge_weight=edge_weight, batch_size=batch, num_robots=robots)
+
+
+def ring_graph(batch: int, robots: int, device: torch.device | str | None = None) -> Graph:
+    """Fixed ring i ↔ (i ± 1) mod n with self loops, weights all 1 (spec §2.1).
+
+    Cached per ``(batch, robots, device)``: it does not depend on the state. The cached
+    tensors are shared between callers; do not modify them in place. For n = 2 the ring is
+    the single pair 0 ↔ 1.
+
+    Shapes:
+        edge_index ``[2, batch * 3n]`` (``[2, batch * 4]`` for n = 2), edge_weight ``[E]``
+    """
+    return _ring_graph_cached(int(batch), int(robots), str(torch.device(device or "cpu")))
+
+
+def _squared_norm(offset_x: Tensor, offset_y: Tensor) -> Tensor:
+    """dx² + dy², written once so that both disk-graph methods round identically."""
+    return offset_x * offset_x + offset_y * offset_y
+
+
+@lru_cache(maxsize=32)
+def _upper_pairs(robots: int, device: str) -> tuple[Tensor, Tensor]:
+    low, high = torch.triu_indices(robots, robots, 1, device=device)
+    return low, high
+
+
+def _disk_pairs_bruteforce(positions: Tensor, radius: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Unordered pairs closer than ``radius`` (strict), by testing all n(n − 1)/2 pairs.
+
+    Returns ``(low, high, distance)``: node ids ``low < high`` of each pair once, sorted by
+    (low, high).
+    """
+    batch, robots, _ = positions.shape
+    low, high = _upper_pairs(robots, str(positions.device))
+    x, y = positions[..., 0].contiguous(), positions[..., 1].contiguous()
+    offset_x = x.index_select(1, high) - x.index_select(1, low)  # [B, P]
+    offset_y = y.index_select(1, high) - y.index_select(1, low)
+    squared = _squared_norm(offset_x, offset_y)
+    linear = (squared < radius * radius).view(-1).nonzero().squeeze(1)  # sorted (team, pair)
+    pairs = low.numel()
+    team_offset = (linear // pairs) * robots
+    pair = linear % pairs
+    return team_offset + low[pair], team_offset + high[pair], torch.sqrt(squared.view(-1)[linear])
+
+
+#: Half of the 3 × 3 stencil: the own cell (pairs with neighbour > ego) and four forward cells.
+_HALF_STENCIL = ((0, 0), (1, 0), (-1, 1), (0, 1), (1, 1))
+
+
+def _disk_pairs_cells(positions: Tensor, radius: float) -> tuple[Tensor, Tensor, Tensor]:
+    """The pairs of :func:`_disk_pairs_bruteforce` with a vectorised cell list.
+
+    Robots are hashed into square cells slightly larger than ``radius`` (so that any pair
+    closer than ``radius`` lies in the same or an adjacent cell despite rounding); cells
+    are keyed by (team, cell y, cell x) into one int64 and the robots sorted by key. Every
+    robot looks up its own cell and four forward neighbours (half of the 3 × 3 stencil, so
+    each pair of cells is visited once) with ``searchsorted``; the candidates are expanded
+    with ``repeat_interleave`` and filtered by distance. No Python loop over robots: the
+    cost grows with the robots per neighbourhood, not with n². Robots with non-finite
+    positions get no neighbours (as in the brute force, where NaN distances fail the test).
+
+    Returns ``(low, high, distance)`` with ``low < high``, unsorted.
+    """
+    batch, robots, _ = positions.shape
+    device = positions.device
+    nodes = batch * robots
+    flat = positions.reshape(nodes, 2)
+    finite = torch.isfinite(flat).all(-1)
+    all_finite = bool(finite.all())
+    cell_size = radius * (1.0 + 1e-5)
+    cell = torch.floor((flat if all_finite else torch.where(finite[:, None], flat, 0.0)) / cell_size)
+    node_ids = torch.arange(nodes, device=device)
+    egos = node_ids if all_finite else node_ids[finite]
+    if egos.numel() == 0:
+        empty = positions.new_empty(0, dtype=torch.long)
+        return empty, empty, positions.new_empty(0)
+    finite_cells = cell if all_finite else cell[finite]
+    low_cell = finite_cells.amin(0)
+    width_x, width_y = (finite_cells.amax(0) - low_cell + 3).tolist()
+    if batch * width_x * width_y >= 2**62:  # absurdly spread out (diverged) states
+        return _disk_pairs_bruteforce(positions, radius)
+    width_x, width_y = int(width_x), int(width_y)
+    cell = (cell - low_cell + 1).long()  # a margin of one empty cell on every side
+    key = ((node_ids // robots) * width_y + cell[:, 1]) * width_x + cell[:, 0]
+    if not all_finite:
+        key = torch.where(finite, key, torch.full_like(key, -1))  # never matched by a query (≥ 0)
+    sorted_key, order = torch.sort(key, stable=True)
+    delta = torch.tensor([dy * width_x + dx for dx, dy in _HALF_STENCIL], device=device)
+    stencil = len(_HALF_STENCIL)
+    query = (key[egos][:, None] + delta[None, :]).reshape(-1)
+    start = torch.searchsorted(sorted_key, query, side="left")
+    count = torch.searchsorted(sorted_key, query, side="right") - start
+    total = int(count.sum())
+    ego = egos.repeat_interleave(count.view(-1, stencil).sum(1), output_size=total)
+    first = torch.cumsum(count, 0) - count
+    within = torch.arange(total, device=device) - first.repeat_interleave(count, output_size=total)
+    neighbour = order[start.repeat_interleave(count, output_size=total) + within]
+    offset = flat.index_select(0, neighbour) - flat.index_select(0, ego)
+    squared = _squared_norm(offset[:, 0], offset[:, 1])
+    same_cell = key.index_select(0, neighbour) == key.index_select(0, ego)
+    keep = (squared < radius * radius) & (~same_cell | (neighbour > ego))
+    ego, neighbour = ego[keep], neighbour[keep]
+    return torch.minimum(ego, neighbour), torch.maximum(ego, neighbour), torch.sqrt(squared[keep])
+
+
+def disk_pairs(
+    positions: Tensor,
+    radius: float,
+    method: str = "auto",
+    *,
+    both_directions: bool = True,
+    self_loops: bool = True,
+    sort: bool = True,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Pairs of robots of the same team closer than ``radius`` (strict inequality).
+
+    Args:
+        positions: ``[batch, robots, 2]``.
+        radius: the communication range.
+        method: ``"brute"`` (all n(n − 1)/2 pairs, best for small teams), ``"cells"`` (cell
+            list, cost ∝ edges) or ``"auto"`` (cells when robots > :data:`CELL_LIST_THRESHOLD`).
+            Both give identical edges and distances.
+        both_directions: every pair as j → i and i → j (a graph's edge list); ``False`` gives
+            each unordered pair once as ``(lower id, higher id)`` (the experts evaluate each
+            pair once and scatter it to both ends).
+        self_loops: append every node's self loop (distance 0; needs ``both_directions``).
+        sort: sort by target, then source (the :class:`Graph` order); by (lower, higher)
+            for ``both_directions=False``.
+
+    Returns:
+        ``(source, target, distance)``, each ``[E]``, over flattened node ids
+        ``b * robots + i``.
+    """
+    if positions.dim() != 3 or positions.shape[-1] != 2:
+        raise ValueError(f"positions must be [batch, robots, 2], got {list(positions.shape)}")
+    if method == "auto":
+        method = "cells" if positions.shape[1] > CELL_LIST_THRESHOLD else "brute"
+    if method == "brute":
+        low, high, distance = _disk_pairs_bruteforce(positions, radius)
+        presorted = True
+    elif method == "cells":
+        low, high, distance = _disk_pairs_cells(positions, radius)
+        presorted = False
+    else:
+        raise ValueError(f"unknown disk-graph method {method!r}; valid methods: auto, brute, cells")
+    nodes = positions.shape[0] * positions.shape[1]
+    if not both_directions:
+        if self_loops:
+            raise ValueError("self_loops=True needs both_directions=True")
+        if sort and not presorted:
+            permutation = torch.argsort(low * nodes + high)
+            low, high, distance = low[permutation], high[permutation], distance[permutation]
+        return low, high, distance
+    source, target, parts = [high, low], [low, high], [distance, distance]
+    if self_loops:
+        node_ids = torch.arange(nodes, device=positions.device)
+        source.append(node_ids)
+        target.append(node_ids)
+        parts.append(distance.new_zeros(nodes))
+    source_t, target_t, distance_t = torch.cat(source), torch.cat(target), torch.cat(parts)
+    if sort:
+        permutation = torch.argsort(target_t * nodes + source_t)
+        source_t, target_t, distance_t = source_t[permutation], target_t[permutation], distance_t[permutation]
+    return source_t, target_t, distance_t
+
+
+def disk_graph(
+    positions: Tensor,
+    radius: float,
+    weight: Callable[[Tensor], Tensor],
+    method: str = "auto",
+) -> Graph:
+    """Disk graph ``N_i = {j : ‖p_i − p_j‖ < radius}`` with self loops, as a :class:`Graph`.
+
+    ``weight`` maps edge distances ``[E]`` to the weighted adjacency ``A_ij``; the self-loop
+    weight is ``weight(0)``. See :func:`disk_pairs` for ``method``.
+
+    Shapes:
+        positions: ``[batch, robots, 2]`` → edge_index ``[2, E]``, edge_weight ``[E]``
+    """
+    source, target, distance = disk_pairs(positions, radius, method)
+    return Graph(
+        edge_index=torch.stack([source, target]),
+        edge_weight=weight(distance),
+        batch_size=positions.shape[0],
+        num_robots=positions.shape[1],
+    )
+
+
+def neighbour_edges(graph: Graph) -> tuple[Tensor, Tensor]:
+    """The (source j, target i) node ids of the graph's non-self edges, ``[E']`` each."""
+    source, target = graph.edge_index
+    keep = source != target
+    return source[keep], target[keep]
