@@ -8,7 +8,6 @@ description, to ``--json`` (default ``outputs/bench-SUITE.json``, an ignored fol
 
 from __future__ import annotations
 
-import argparse
 import importlib
 import json
 import os
@@ -20,6 +19,8 @@ import time
 from typing import Any, Callable, Sequence
 
 from lemurs.files import atomic_write_text
+from lemurs.studies.tables import format_table
+from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
 SUITES: dict[str, str] = {
     "datagen": "lemurs.benchmarks.datagen",
@@ -98,27 +99,6 @@ def machine() -> dict[str, Any]:
     }
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
-    """A markdown table of ``rows`` (columns in first-seen order)."""
-    if not rows:
-        return "(no rows)"
-    columns: list[str] = []
-    for row in rows:
-        columns += [key for key in row if key not in columns]
-
-    def cell(value: Any) -> str:
-        if isinstance(value, float):
-            return f"{value:.4g}"
-        return str(value)
-
-    body = [[cell(row.get(column, "")) for column in columns] for row in rows]
-    widths = [max(len(column), *(len(line[k]) for line in body)) for k, column in enumerate(columns)]
-    lines = ["| " + " | ".join(c.ljust(w) for c, w in zip(columns, widths)) + " |"]
-    lines.append("|" + "|".join("-" * (w + 2) for w in widths) + "|")
-    lines += ["| " + " | ".join(c.ljust(w) for c, w in zip(line, widths)) + " |" for line in body]
-    return "\n".join(lines)
-
-
 def default_json_path(suite: str) -> str:
     """Where a suite's JSON goes without ``--json``: ``outputs/bench-SUITE.json``."""
     return os.path.join("outputs", f"bench-{suite}.json")
@@ -134,12 +114,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"lemurs bench: unknown suite {name!r}; valid suites: {', '.join(SUITES)}", file=sys.stderr)
         return 2
     module = importlib.import_module(SUITES[name])
-    parser = argparse.ArgumentParser(prog=f"lemurs bench {name}", description=module.__doc__)
+    parser = VerbParser(prog=f"lemurs bench {name}", description=module.__doc__, one_line_errors=False)
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per case (median)")
     parser.add_argument("--json", default=None, help=f"output JSON path (default {default_json_path(name)})")
     module.add_arguments(parser)
-    args = parser.parse_args(argv[1:])
+    args, code = parse_or_exit_code(parser, argv[1:])
+    if code is not None:
+        return code
     import torch
 
     torch.set_num_threads(args.threads)

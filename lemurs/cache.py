@@ -11,7 +11,6 @@ other file in the folder is left alone. Everything removed is regenerated on the
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import shutil
@@ -21,6 +20,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from lemurs.data import DATA_FILE, METADATA_FILE, default_cache_dir
+from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
 LEFTOVER_PREFIXES = (".tmp-", ".old-")
 
@@ -98,16 +98,11 @@ def usage_line(entry: str | os.PathLike, cache_dir: str | os.PathLike | None = N
 # ---------------------------------------------------------------------------------------
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="lemurs cache", description="List or clear the dataset cache.")
-    actions = parser.add_subparsers(dest="action", metavar="list|clear", parser_class=_Parser)
-    listing = actions.add_parser("list", help="each cached dataset with its size, and the total")
-    clearing = actions.add_parser("clear", help="remove cached datasets (all of them needs --yes)")
+def build_parser() -> VerbParser:
+    """The parser of ``lemurs cache``: the actions ``list`` and ``clear``."""
+    parser = VerbParser(prog="lemurs cache", description="List or clear the dataset cache.")
+    listing = VerbParser(prog="lemurs cache list", description="each cached dataset with its size, and the total")
+    clearing = VerbParser(prog="lemurs cache clear", description="remove cached datasets (all of them needs --yes)")
     for sub in (listing, clearing):
         sub.add_argument("--dir", default=None, help="cache folder (default $LEMURS_DATA_DIR or ~/.cache/lemurs/datasets)")
     clearing.add_argument("--task", default=None, help="only datasets of this task")
@@ -115,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     clearing.add_argument("--variant", default=None, help="only datasets of this expert variant")
     clearing.add_argument("--seed", type=int, default=None, help="only datasets of this seed")
     clearing.add_argument("--yes", action="store_true", help="confirm removing every dataset (no filter)")
+    actions = parser.add_subcommands(required=False, dest="action", metavar="list|clear")
+    actions.add_subcommand("list", listing, help="each cached dataset with its size, and the total")
+    actions.add_subcommand("clear", clearing, help="remove cached datasets (all of them needs --yes)")
     return parser
 
 
@@ -130,17 +128,17 @@ def _describe(entry: CacheEntry) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     """``lemurs cache``: 0 done, 2 bad input (one-line error)."""
     parser = build_parser()
-    try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    except SystemExit as stop:
-        return int(stop.code or 0)
-    if args.action is None:
+    parsed, code = parse_or_exit_code(parser, argv)
+    if code is not None:
+        return code
+    if parsed.action is None:
         parser.print_help()
         return 2
+    args = parsed[parsed.action]
     root = Path(args.dir).expanduser() if args.dir else default_cache_dir()
     entries = cache_entries(root)
     total = sum(entry.size for entry in entries)
-    if args.action == "list":
+    if parsed.action == "list":
         for entry in entries:
             print(_describe(entry))
         print(f"{root}: {len(entries)} dataset folder{'s' if len(entries) != 1 else ''}, {format_size(total)}")

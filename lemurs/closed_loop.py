@@ -16,7 +16,7 @@ import torch
 from torch import Tensor
 
 from lemurs.head import PortHamiltonianPolicy
-from lemurs.metrics import final_goal_distance
+from lemurs.studies.metrics import final_goal_distance
 
 #: A visited state farther than this from every goal is not relabelled (a diverging rollout:
 #: the expert's windows from there would dominate the loss).

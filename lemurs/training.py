@@ -83,7 +83,7 @@ from lemurs.fit_help import LemursArgumentParser, explain_parse_error, parser_op
 from lemurs.resume import RunAlreadyFinished, existing_runs, keep_recorded, refuse_finished_run
 from lemurs.head import PortHamiltonianPolicy, create_policy
 from lemurs.losses import LOSSES, window_loss
-from lemurs.metrics import finite_or_none
+from lemurs.studies.metrics import finite_or_none
 from lemurs.loggers import (
     RunCSVLogger,
     create_wandb_logger,

@@ -1,6 +1,6 @@
 """Distances between the robots of a team over a trajectory, and the summary metrics of
 demonstrations (spec §4): the one home of the minimum inter-robot distance and of the
-close-pair count, used by the dataset metadata and by the evaluation (:mod:`lemurs.metrics`).
+close-pair count, used by the dataset metadata and by the evaluation (:mod:`lemurs.studies.metrics`).
 
 Pairs are the unordered robot pairs ``i < j`` of a team; the pairwise work is chunked so
 that about ``max_elements`` pair distances exist at once, whatever the team size or horizon.

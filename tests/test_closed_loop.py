@@ -17,7 +17,7 @@ import lemurs
 from lemurs.checkpoints import load_policy, read_checkpoint, save_policy
 from lemurs.closed_loop import ExpertRelabelling, closed_loop_distance
 from lemurs.data import DemonstrationDataModule
-from lemurs.evaluate import evaluate
+from lemurs.studies.evaluate import evaluate
 from lemurs.training import ConfigError, LemursModule, fit, window_loss
 
 BASE = Path(__file__).resolve().parents[1] / "configs" / "base.yaml"

@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lemurs import compare as compare_module
-from lemurs.compare import CompareError, compare, read_curve
+from lemurs.studies import compare as compare_module
+from lemurs.studies.compare import CompareError, compare, read_curve
 
 # (task, backbone, seed) -> validation losses logged at steps 10, 20, 30
 CURVES = {

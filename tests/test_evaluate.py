@@ -16,10 +16,11 @@ import torch
 from PIL import Image
 
 import lemurs
-import lemurs.evaluate
+import lemurs.studies.evaluate
 from lemurs import training
 from lemurs.checkpoints import CheckpointError, save_policy
-from lemurs.evaluate import EvaluationError, evaluate, evaluate_team_size, main
+from lemurs.studies.evaluate import EvaluationError, evaluate, evaluate_team_size
+from lemurs.studies.evaluate_cli import main
 
 HORIZON = 0.8  # seconds: 20 steps of 0.04 s
 
@@ -149,7 +150,7 @@ def test_metrics_of_a_policy_at_rest_against_hand_worked_values(monkeypatch: pyt
 
     start, goal = at((0, 0), (3, 4)), at((0, 1), (3, 2))
     expert = torch.stack([start, at((0, 0.5), (3, 3)), goal])
-    monkeypatch.setattr(lemurs.evaluate, "expert_rollouts", lambda task, trials, steps, seed: (start, goal, expert))
+    monkeypatch.setattr(lemurs.studies.evaluate, "expert_rollouts", lambda task, trials, steps, seed: (start, goal, expert))
     result = evaluate_team_size(policy, 2, trials=1, steps=2)
     assert torch.equal(result.learned, torch.stack([start] * 3))
     trials = result.record["trials"]
@@ -249,7 +250,7 @@ def test_bad_options_are_clear_errors(checkpoint: Path, capsys: pytest.CaptureFi
 
 
 def test_scalability_over_a_sweep_directory(tmp_path: Path) -> None:
-    from lemurs.scalability import scalability
+    from lemurs.studies.scalability import scalability
 
     sweep = tmp_path / "sweep"
     entries = []

@@ -11,7 +11,7 @@ import torch
 
 import lemurs
 from lemurs.checkpoints import save_policy
-from lemurs.evaluate import main
+from lemurs.studies.evaluate_cli import main
 
 FAST = ["--trials", "1", "--horizon", "0.2", "--no-progress"]
 
@@ -87,7 +87,7 @@ def test_a_fixed_size_backbone_asked_for_another_size_names_its_size(tmp_path: P
 
 
 def test_help_says_how_earlier_evaluations_are_kept() -> None:
-    from lemurs.evaluate import build_parser
+    from lemurs.studies.evaluate_cli import build_parser
 
     text = " ".join(build_parser().format_help().split())
     assert "never overwrites an earlier one" in text and "evaluation-2" in text and "--overwrite" in text

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from lemurs.figures import animate_expert_and_learned, expert_and_learned_figure, panel_limits
+from lemurs.studies.figures import animate_expert_and_learned, expert_and_learned_figure, panel_limits
 
 
 def teams(stray: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -99,10 +99,12 @@ def test_no_other_module_replaces_files_by_itself() -> None:
 
 
 def test_finite_or_none_has_one_home() -> None:
-    from lemurs import evaluate, loggers, metrics, training
+    from lemurs import loggers, training
+    from lemurs.studies import evaluate, evaluation_report, metrics
 
     assert training.finite_or_none is metrics.finite_or_none
     assert evaluate.finite_or_none is metrics.finite_or_none
+    assert evaluation_report.finite_or_none is metrics.finite_or_none
     assert not hasattr(loggers, "finite_or_none")
     finite_or_none = metrics.finite_or_none
     assert finite_or_none(None) is None

@@ -1,7 +1,8 @@
-"""The one launcher (lemurs.launch): children in their own process group, stopped as a group."""
+"""The one launcher (lemurs.studies.sweep.launch): children in their own process group, stopped as a group."""
 
 from __future__ import annotations
 
+import inspect
 import os
 import signal
 import sys
@@ -10,8 +11,8 @@ from pathlib import Path
 
 import pytest
 
-from lemurs import launch, sweep
-from lemurs.launch import child_environment, execute_logged, start_in_own_group, terminate_group
+from lemurs.studies.sweep import launch, runner
+from lemurs.studies.sweep.launch import child_environment, execute_logged, start_in_own_group, terminate_group
 
 # A child that starts a grandchild, prints both pids and sleeps; with "ignore" it ignores SIGTERM.
 FAMILY = (
@@ -109,8 +110,8 @@ def test_execute_logged_stops_the_group_when_interrupted(tmp_path, monkeypatch) 
 
 
 def test_the_sweep_launches_through_the_one_launcher() -> None:
-    assert sweep.LocalLauncher is launch.LocalLauncher
-    assert sweep.execute_logged is launch.execute_logged  # the Ray task body
+    assert runner.LocalLauncher is launch.LocalLauncher and runner.RayLauncher is launch.RayLauncher
+    assert "max_retries=0)(execute_logged)" in inspect.getsource(launch.RayLauncher)  # the Ray task body
     root = Path(__file__).resolve().parents[1]
     starters = []
     for folder in ("lemurs", "scripts", "tasks", "backbones"):

@@ -1,4 +1,4 @@
-"""The one table of evaluation metrics (lemurs.metric_table): the evaluation's definitions
+"""The one table of evaluation metrics (lemurs.studies.metric_table): the evaluation's definitions
 and per-trial values, its markdown columns and the scalability aggregation all follow it."""
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ import pytest
 import torch
 
 import lemurs
-from lemurs import metric_table, scalability
-from lemurs.evaluate import evaluate, format_markdown
-from lemurs.metric_table import METRIC_TABLE, Metric
+from lemurs.studies import metric_table, scalability
+from lemurs.studies.evaluate import evaluate, format_markdown
+from lemurs.studies.metric_table import METRIC_TABLE, Metric
 
 # What the reports and the tests of the study depend on, written out by hand.
 NAMES = [

@@ -1,4 +1,4 @@
-"""Metric functions of :mod:`lemurs.metrics` against hand-computed cases."""
+"""Metric functions of :mod:`lemurs.studies.metrics` against hand-computed cases."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import pytest
 import torch
 
-from lemurs.metrics import (
+from lemurs.studies.metrics import (
     along_trajectory,
     energy_nonincreasing_fraction,
     final_goal_distance,
@@ -147,10 +147,10 @@ def test_one_minimum_distance_by_hand_for_three_robots_over_two_samples() -> Non
 
 
 def test_the_evaluation_proximity_is_the_tasks_closest_approach(monkeypatch) -> None:
-    import lemurs.metrics
+    import lemurs.studies.metrics
 
     calls = []
-    monkeypatch.setattr(lemurs.metrics, "closest_approach", lambda *args: calls.append(args) or ("min", "pairs"))
+    monkeypatch.setattr(lemurs.studies.metrics, "closest_approach", lambda *args: calls.append(args) or ("min", "pairs"))
     trajectory = torch.zeros(2, 1, 3, 4)
     assert proximity(trajectory, collision_distance=0.3, max_elements=7) == ("min", "pairs")
     assert calls[0][0] is trajectory and calls[0][1:] == (0.3, 7)

@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from lemurs import data, evaluate
+from lemurs import data
+from lemurs.studies import evaluate
 from lemurs.tasks.redraw import MAX_REDRAWS, NonFiniteExpertError, finite_expert_rollouts
 
 

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from lemurs.compare import compare
-from lemurs.scalability import scalability
-from lemurs.sweep import run_sweep
+from lemurs.studies.compare import compare
+from lemurs.studies.scalability import scalability
+from lemurs.studies.sweep import run_sweep
 
 pytestmark = pytest.mark.slow
 

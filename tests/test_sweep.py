@@ -25,9 +25,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lemurs import sweep as sweep_module
+from lemurs.studies import sweep as sweep_module
 from lemurs import training
-from lemurs.sweep import (
+from lemurs.studies.sweep import (
     SweepError,
     SweepSpecError,
     expand_runs,
@@ -417,7 +417,7 @@ def test_ctrl_c_stops_the_children_and_the_index_says_which_runs_were_interrupte
     driver.write_text(
         "import signal, sys\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored\n"
-        "from lemurs.sweep import run_sweep\n"
+        "from lemurs.studies.sweep import run_sweep\n"
         f"result = run_sweep({str(path)!r}, sweep_dir={str(sweep_dir)!r}, jobs=2, command={command + ['--fake_sleep=60']!r}, grace=5)\n"
         "sys.exit(130 if result.interrupted else 0)\n"
     )
@@ -578,7 +578,7 @@ def test_ray_launcher_runs_every_run_as_a_task_on_an_existing_cluster(tmp_path, 
     driver.write_text(
         "import signal, sys\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
-        "from lemurs.sweep import run_sweep\n"
+        "from lemurs.studies.sweep import run_sweep\n"
         f"result = run_sweep({str(path)!r}, sweep_dir={str(sleepy_dir)!r}, launcher='ray', ray_address={ray_head!r}, "
         f"command={command + ['--fake_sleep=120']!r}, grace=5)\n"
         "sys.exit(130 if result.interrupted else 0)\n"
@@ -797,7 +797,7 @@ TINY_REAL = {
 
 
 def test_tiny_real_sweep_end_to_end(tmp_path):
-    from lemurs.compare import compare
+    from lemurs.studies.compare import compare
 
     path = write_spec(tmp_path / "tiny_real.yaml", TINY_REAL)
     sweep_dir = tmp_path / "sweep"

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lemurs.sweep import SweepSpecError, main, run_sweep
+from lemurs.studies.sweep import SweepSpecError, main, run_sweep
 
 REPOSITORY = Path(__file__).resolve().parents[1]
 

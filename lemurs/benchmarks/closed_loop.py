@@ -2,7 +2,7 @@
 
 Every completed run of a sweep (``lemurs sweep SPEC``; e.g. ``configs/sweeps/closed_loop_cpu.yaml``
 for the default recipe, 3 tasks × 3 seeds) is evaluated from its ``best.ckpt`` with
-:func:`lemurs.evaluate.evaluate` — the same seeded starts for the expert and the policy, 10 s
+:func:`lemurs.studies.evaluate.evaluate` — the same seeded starts for the expert and the policy, 10 s
 under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` size. One row per
 (variant, task, n), mean over the seeds (``*_per_seed`` lists every seed):
 
@@ -51,7 +51,7 @@ def _variant(entry: dict[str, Any]) -> str:
 
 def evaluate_run(checkpoint: Path, robots: list[int], trials: int, seed: int) -> dict[int, dict[str, Any]]:
     """The trial means of one checkpoint's evaluation, per team size."""
-    from lemurs.evaluate import evaluate
+    from lemurs.studies.evaluate import evaluate
 
     report = evaluate(checkpoint, robots=robots, trials=trials, seed=seed, progress=False, write=False)
     structure = report["policy_config"].get("structure", "paper")
@@ -100,7 +100,7 @@ def _misses(row: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
-    from lemurs.sweep import load_index
+    from lemurs.studies.sweep.index import load_index
 
     sweep = Path(args.sweep)
     index = load_index(sweep)

@@ -1,6 +1,6 @@
 """Closed-loop evaluation: wall time and peak memory of one team size's full evaluation —
 the expert's rollouts, the learned policy's rollouts and every metric
-(:func:`lemurs.evaluate.evaluate_team_size`) — for 64 robots x 250 steps x 10 trials by
+(:func:`lemurs.studies.evaluate.evaluate_team_size`) — for 64 robots x 250 steps x 10 trials by
 default. Each case runs in a fresh ``spawn`` subprocess so that peak RSS figures do not mix.
 
 Reference: the authors' released evaluation path needs about 86 s and 16.5 GB for one
@@ -40,7 +40,7 @@ def measure_case(task: str, robots: int, trials: int, steps: int, backbone: str,
 
     from lemurs.bench import current_rss_mb, median_time, peak_rss_mb
     from lemurs.checkpoints import load_policy
-    from lemurs.evaluate import evaluate_team_size
+    from lemurs.studies.evaluate import evaluate_team_size
     from lemurs.head import create_policy
 
     torch.set_num_threads(threads)

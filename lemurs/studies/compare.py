@@ -28,7 +28,6 @@ Python: :func:`compare` (the verb), :func:`collect_runs`, :func:`read_curve`.
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import json
@@ -43,7 +42,8 @@ import numpy as np
 import yaml
 
 from lemurs.files import atomic_write_text, atomic_write_with
-from lemurs.sweep import load_index, read_summary
+from lemurs.studies.sweep.index import load_index, read_summary
+from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
 UNTRAINED_COLUMN = "untrained_val_loss"
 
@@ -480,9 +480,11 @@ def compare(
     }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def build_parser() -> VerbParser:
+    """The parser of ``lemurs compare``."""
+    parser = VerbParser(
         prog="lemurs compare",
+        one_line_errors=False,
         description="Learning curves (mean ± std over seeds, one panel per task) and tables of a sweep, from its metrics.csv files.",
     )
     parser.add_argument("sweep_dir", help="a directory made by 'lemurs sweep' (or holding 'lemurs fit' run directories)")
@@ -494,8 +496,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``lemurs compare``: exit 0 on success, 2 with a one-line error otherwise."""
-    args = build_parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    from lemurs.sweep import SweepError
+    args, code = parse_or_exit_code(build_parser(), argv)
+    if code is not None:
+        return code
+    from lemurs.studies.sweep.errors import SweepError
 
     try:
         result = compare(args.sweep_dir, out=args.out, metric=args.metric, include_failed=args.include_failed)

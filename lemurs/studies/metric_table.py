@@ -3,7 +3,7 @@
 Every entry of :data:`METRIC_TABLE` names a per-trial metric of ``lemurs evaluate``, its
 definition (the report's ``definitions``), how it is computed from the rollouts of one team
 size, its column in ``evaluation.md`` (if any, with the cell format) and whether the
-scalability study averages it over seeds (:mod:`lemurs.scalability`). The evaluation, its
+scalability study averages it over seeds (:mod:`lemurs.studies.scalability`). The evaluation, its
 markdown table and the scalability aggregation all read this table when they run, in its
 order.
 """
@@ -17,7 +17,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from lemurs.metrics import (
+from lemurs.studies.metrics import (
     energy_nonincreasing_fraction,
     final_goal_distance,
     goal_reached,
@@ -25,7 +25,7 @@ from lemurs.metrics import (
     trajectory_loss,
 )
 
-#: Cell formats of the markdown table (see :func:`lemurs.evaluate.format_cell`).
+#: Cell formats of the markdown table (see :func:`lemurs.studies.evaluation_report.format_cell`).
 CELL_KINDS = ("float", "percent", "count", "diverged")
 
 

@@ -1,17 +1,20 @@
-"""Child processes in their own process group: the one launcher of the sweep.
+"""Child processes in their own process group: the one launcher of the sweep, on this machine
+or as Ray tasks.
 
 Every run is a child started in a new session (:func:`start_in_own_group`: Ctrl-C reaches the
 parent only, which stops its children itself) with stdout and stderr appended to a log.
 Stopping a child signals its whole group (:func:`signal_group`, :func:`terminate_group`:
 SIGTERM, then SIGKILL after a grace period), so the processes it started stop with it.
 :class:`LocalLauncher` runs a few such children at a time on this machine;
-:func:`execute_logged` runs one to completion (the body of a Ray task of
-:class:`lemurs.sweep.RayLauncher`).
+:func:`execute_logged` runs one to completion: the body of a Ray task of :class:`RayLauncher`,
+which runs every run on an existing Ray cluster. Both launchers offer ``capacity``,
+``start``, ``poll``, ``stop_all`` and ``close`` to the runner.
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import subprocess
@@ -20,8 +23,12 @@ import time
 from pathlib import Path
 from typing import IO, Any, Mapping, Sequence
 
+from lemurs.studies.sweep.errors import SweepError
+
 #: The note a stopped run's log ends with.
 STOPPED_NOTE = "\n# lemurs sweep: run stopped (sweep interrupted)\n"
+#: Environment variables the Ray launcher forwards to its tasks (local children inherit all).
+FORWARDED_ENV_PREFIXES = ("LEMURS_", "WANDB_")
 
 
 def child_environment(threads: int, extra: Mapping[str, str] | None = None) -> dict[str, str]:
@@ -165,8 +172,126 @@ class LocalLauncher:
         self.stop_all()
 
 
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError as error:
+        raise SweepError(
+            "the 'ray' launcher needs Ray, an optional extra: pip install 'lemurs[ray]' "
+            f"(or pip install 'ray[default]'); import failed: {error}"
+        ) from None
+    return ray
+
+
+def _check_reachable(address: str, timeout: float = 5.0) -> None:
+    """Fail fast when nothing listens at a ``HOST:PORT`` Ray address (``ray.init`` would retry
+    for minutes). ``auto``, ``local`` and addresses without a port are left to Ray."""
+    import socket
+
+    target = address.split("://", 1)[-1]
+    host, _, port = target.rpartition(":")
+    if not host or not port.isdigit():
+        return
+    hosts = [host.strip("[]")]
+    if hosts[0] in ("127.0.0.1", "localhost", "::1"):
+        with contextlib.suppress(Exception):  # Ray itself connects to this node's address instead
+            from ray._private.services import get_node_ip_address
+
+            hosts.append(get_node_ip_address())
+    for candidate in hosts:
+        try:
+            with socket.create_connection((candidate, int(port)), timeout=timeout):
+                return
+        except OSError:
+            continue
+    raise SweepError(
+        f"could not connect to the Ray cluster at {address!r}: nothing listens there; start one with "
+        "'ray start --head --port PORT' and pass its address with --ray-address HOST:PORT"
+    )
+
+
+class RayLauncher:
+    """Every run a Ray task on an existing cluster, ``cpus_per_run`` CPUs each.
+
+    The task runs the same ``lemurs fit`` command on whichever node Ray picks, with its log
+    and run directory at the same paths — so the sweep directory and the configs must be on
+    a filesystem every node sees (one machine, NFS, ...). The task's environment is its
+    worker's plus this process's ``LEMURS_*`` and ``WANDB_*`` variables and
+    ``OMP_NUM_THREADS = floor(cpus_per_run)``. Interrupting the sweep cancels the tasks; a
+    cancelled task stops its ``lemurs fit`` process group.
+    """
+
+    def __init__(self, address: str | None, cpus_per_run: float, jobs: int | None = None) -> None:
+        self.ray = _import_ray()
+        self.address = address or os.environ.get("RAY_ADDRESS") or "auto"
+        if cpus_per_run <= 0:
+            raise SweepError(f"--ray-cpus-per-run must be positive, got {cpus_per_run}")
+        self.cpus_per_run = cpus_per_run
+        self.jobs = jobs
+        _check_reachable(self.address)
+        try:
+            self.ray.init(address=self.address, log_to_driver=False)
+        except Exception as error:  # ConnectionError, auth errors, ...
+            raise SweepError(
+                f"could not connect to the Ray cluster at {self.address!r} ({type(error).__name__}: {error}); "
+                "start one with 'ray start --head' and pass its address with --ray-address HOST:PORT"
+            ) from None
+        threads = max(1, math.floor(cpus_per_run))
+        # A task's environment is its worker's, not this process's: forward the variables that
+        # configure a run (dataset cache, wandb) along with the thread count.
+        forwarded = {k: v for k, v in os.environ.items() if k.startswith(FORWARDED_ENV_PREFIXES)}
+        self.env = {**forwarded, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads), "PYTHONUNBUFFERED": "1"}
+        self.remote = self.ray.remote(num_cpus=cpus_per_run, max_retries=0)(execute_logged)
+        self._running: dict[str, Any] = {}
+
+    @property
+    def capacity(self) -> int:
+        return (self.jobs - len(self._running)) if self.jobs else 1_000_000
+
+    def start(self, name: str, command: list[str], log_path: Path, header: str) -> None:
+        command = list(command)
+        if command and command[0] == sys.executable:
+            command[0] = "{python}"  # the worker's interpreter
+        self._running[name] = self.remote.remote(command, str(log_path), self.env, os.getcwd(), header)
+
+    def poll(self, timeout: float) -> list[tuple[str, int]]:
+        if not self._running:
+            return []
+        references = list(self._running.values())
+        ready, _ = self.ray.wait(references, num_returns=len(references), timeout=timeout)
+        finished = []
+        for name, reference in list(self._running.items()):
+            if reference in ready:
+                del self._running[name]
+                try:
+                    code = int(self.ray.get(reference))
+                except Exception as error:  # the task itself failed (worker died, ...)
+                    code = -1
+                    with contextlib.suppress(Exception):
+                        print(f"ray task for {name} failed: {error}", file=sys.stderr)
+                finished.append((name, code))
+        return finished
+
+    def stop_all(self) -> list[str]:
+        names = list(self._running)
+        for reference in self._running.values():
+            with contextlib.suppress(Exception):
+                self.ray.cancel(reference)
+        if self._running:
+            with contextlib.suppress(Exception):
+                self.ray.wait(list(self._running.values()), num_returns=len(self._running), timeout=20)
+        self._running.clear()
+        return names
+
+    def close(self) -> None:
+        self.stop_all()
+        with contextlib.suppress(Exception):
+            self.ray.shutdown()
+
+
 __all__ = [
     "LocalLauncher",
+    "RayLauncher",
     "child_environment",
     "execute_logged",
     "materialise",

@@ -4,7 +4,7 @@ n ∈ {4, 8, 16, 32, 64}, test loss / n as mean ± std over seeds, per training 
 ``lemurs evaluate --scalability SWEEP_DIR`` (or :func:`scalability`) reads the sweep index
 ``SWEEP_DIR/index.json`` (written by ``lemurs sweep``; a folder ``SWEEP_DIR/runs/*/`` of run
 directories without an index works too), evaluates each run's ``checkpoints/best.ckpt``
-(``--checkpoint-name`` picks another) with :func:`lemurs.evaluate.evaluate` into
+(``--checkpoint-name`` picks another) with :func:`lemurs.studies.evaluate.evaluate` into
 ``<run_dir>/evaluation/`` — reusing an ``evaluation.json`` there that was made with the same
 checkpoint and settings, unless ``force`` — and aggregates:
 
@@ -38,17 +38,13 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from lemurs.checkpoints import load_policy
-from lemurs.evaluate import (
-    DEFAULT_ROBOTS,
-    REPORT_JSON,
-    EvaluationError,
-    _jsonable,
-    evaluate,
-    steps_for_horizon,
-)
 from lemurs.files import atomic_write_text
-from lemurs.metric_table import aggregated_metrics
-from lemurs.metrics import DEFAULT_COLLISION_DISTANCE, DEFAULT_GOAL_TOLERANCE, summarise
+from lemurs.studies.evaluate import DEFAULT_ROBOTS, REPORT_JSON, evaluate, steps_for_horizon
+from lemurs.studies.evaluation_inputs import EvaluationError
+from lemurs.studies.evaluation_report import jsonable
+from lemurs.studies.metric_table import aggregated_metrics
+from lemurs.studies.metrics import DEFAULT_COLLISION_DISTANCE, DEFAULT_GOAL_TOLERANCE, summarise
+from lemurs.studies.tables import format_table
 
 OUTPUT_DIR = "scalability"
 
@@ -56,7 +52,7 @@ OUTPUT_DIR = "scalability"
 def _sweep_entries(sweep_dir: Path) -> list[dict[str, Any]]:
     """The runs of a sweep: index entries, or one entry per ``runs/*/`` folder without an index."""
     if (sweep_dir / "index.json").is_file():
-        from lemurs.sweep import load_index
+        from lemurs.studies.sweep.index import load_index
 
         try:
             return [dict(entry) for entry in load_index(sweep_dir)["runs"]]
@@ -109,7 +105,7 @@ def _reusable(folder: Path, checkpoint: Path, settings: dict[str, Any]) -> dict[
 
 def _run_result(entry: dict[str, Any], report: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     """One run's numbers per team size: the trial means of the aggregated metrics
-    (:func:`lemurs.metric_table.aggregated_metrics`)."""
+    (:func:`lemurs.studies.metric_table.aggregated_metrics`)."""
     metadata = report.get("checkpoint_metadata") or {}
     seed = entry.get("seed", metadata.get("seed", metadata.get("seed_everything")))
     sizes = {}
@@ -140,7 +136,7 @@ def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
     Each row: ``task, backbone, train_robots, robots, runs, seeds, diverged_trials`` and
     ``{metric}_mean`` / ``{metric}_std`` for each aggregated metric of
-    :data:`lemurs.metric_table.METRIC_TABLE` (std over runs, sample
+    :data:`lemurs.studies.metric_table.METRIC_TABLE` (std over runs, sample
     standard deviation; 0 for one run; runs whose trials all diverged are left out and
     counted in ``diverged_trials``).
     """
@@ -289,7 +285,7 @@ def scalability(
     out_dir.mkdir(parents=True, exist_ok=True)
     files = {"json": "scalability.json", "csv": "scalability.csv", "markdown": "scalability.md"}
     if rows:
-        from lemurs.figures import plot_scalability
+        from lemurs.studies.figures import plot_scalability
 
         plot_scalability(rows, out_dir / "scalability.png", title=f"Scalability: {sweep_dir.name} (mean ± std over seeds)")
         files["plot"] = "scalability.png"
@@ -297,8 +293,8 @@ def scalability(
     result["wall_time_s"] = round(time.perf_counter() - began, 3)
     atomic_write_text(out_dir / "scalability.csv", format_csv(rows))
     atomic_write_text(out_dir / "scalability.md", format_markdown(result))
-    atomic_write_text(out_dir / "scalability.json", json.dumps(_jsonable(result), indent=2) + "\n")
-    return _jsonable(result)
+    atomic_write_text(out_dir / "scalability.json", json.dumps(jsonable(result), indent=2) + "\n")
+    return jsonable(result)
 
 
 def format_csv(rows: Sequence[dict[str, Any]]) -> str:
@@ -316,7 +312,6 @@ def format_csv(rows: Sequence[dict[str, Any]]) -> str:
 
 def format_markdown(result: dict[str, Any]) -> str:
     """Test loss / n, mean ± std over seeds: one table per task and backbone (rows: training n)."""
-    from lemurs.bench import format_table
 
     settings = result["settings"]
     lines = [

@@ -25,7 +25,7 @@ from lemurs.plotting import plot_trajectories  # noqa: I001 - selects the Agg ba
 
 import matplotlib.pyplot as plt  # noqa: E402
 
-from lemurs.panel_views import Limits, clip_to_view, out_of_view, panel_limits  # noqa: E402
+from lemurs.studies.panel_views import Limits, clip_to_view, out_of_view, panel_limits  # noqa: E402
 
 PathLike = str | os.PathLike
 
@@ -75,7 +75,6 @@ def _finish_team_axes(ax: Any, trajectory: np.ndarray, limits: tuple[tuple[float
     ax.set_aspect("equal", adjustable="box")
     ax.set_xlim(limits[0])
     ax.set_ylim(limits[1])
-
 
 
 def _save(figure: Any, path: PathLike, title: str | None, dpi: int) -> Path:
@@ -379,7 +378,7 @@ def plot_scalability(
     """Test loss normalised by n against the evaluation team size (paper Fig. 3, right).
 
     One panel per task, one line per training team size, mean ± std over seeds (error bars
-    and a band). ``rows`` are the aggregated rows of :func:`lemurs.scalability.aggregate`:
+    and a band). ``rows`` are the aggregated rows of :func:`lemurs.studies.scalability.aggregate`:
     ``task``, ``train_robots``, ``robots``, ``{metric}_mean``, ``{metric}_std``.
     """
     tasks = sorted({row["task"] for row in rows})

@@ -4,6 +4,8 @@
   ``checkpoints/best.ckpt``), or a run's ``checkpoints/`` folder.
 * :func:`check_team_sizes` — every requested team size must be one the policy can run: a
   fixed-size backbone only its training size, a task only the sizes it accepts.
+* :func:`unsupported_reason` — why a policy cannot run a team size (or ``None``): the same
+  rule as :func:`check_team_sizes`, for team sizes that are reported rather than refused.
 * :func:`claim_output_folder` / :func:`check_output_folder` — a new evaluation never replaces
   an earlier one: the default folder is numbered (``evaluation``, ``evaluation-2``, …) as runs
   are, and an ``--out`` folder that already holds an evaluation is refused unless overwriting
@@ -61,6 +63,21 @@ def check_team_sizes(policy: Any, sizes: Sequence[int], option: str = "--robots"
         except ValueError as error:
             message = " ".join(str(error).split())
             raise EvaluationError(f"{option} {size}: task {policy.task.name!r} rejects it: {message}") from None
+
+
+def unsupported_reason(policy: Any, robots: int) -> str | None:
+    """Why ``policy`` cannot be evaluated with ``robots`` robots, or ``None`` when it can."""
+    trained = policy.task.num_robots
+    if not policy.any_team_size and robots != trained:
+        return (
+            f"backbone {policy.backbone_name!r} has weights sized for teams of {trained} robots "
+            f"(a fixed-size encoder, paper Sec. Results), so it is evaluated at n = {trained} only"
+        )
+    try:
+        policy.task_for(robots)
+    except ValueError as error:
+        return f"task {policy.task.name!r} rejects {robots} robots: {error}"
+    return None
 
 
 def check_output_folder(folder: Path, marker: str, overwrite: bool) -> None:
