@@ -20,6 +20,7 @@ import torch
 import yaml
 
 import test_backbones as registry_tests
+from guides import blocks as guide_blocks
 from lemurs.backbones import BACKBONES, backbone_class, create_backbone, list_backbones
 from lemurs.cli import list_main
 from lemurs.head import create_policy
@@ -30,7 +31,7 @@ NAME, ALIAS, PACKAGE = "guide_example_encoder", "guide_example_alias", "guide_ex
 
 def blocks(language: str) -> list[str]:
     """The guide's fenced code blocks of one language, in order."""
-    return re.findall(rf"^```{language}\n(.*?)^```", GUIDE.read_text(), flags=re.DOTALL | re.MULTILINE)
+    return guide_blocks(GUIDE.name, language)
 
 
 def renamed(code: str, name: str = NAME) -> str:
