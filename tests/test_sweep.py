@@ -839,3 +839,52 @@ def test_tiny_real_sweep_end_to_end(tmp_path):
     markdown = (sweep_dir / "compare" / "comparison.md").read_text()
     assert "| fixed_swapping | self_attention | 2 |" in markdown and " ± " in markdown
     assert "| fixed_swapping-self_attention-s0-jformbogus | fixed_swapping | self_attention | j_form=bogus | 0 | failed |" in markdown
+
+
+# --------------------------------------------------------------------------------------
+# The typed spec: errors name the key and the valid keys
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        (
+            {"name": "x", "runs": [{"task": "flocking", "backbone": "mlp", "sed": 1}]},
+            "x.yaml: runs[0]: unknown key 'sed' (did you mean 'seed'?); valid keys: name, task, backbone, seed, overrides",
+        ),
+        ({"name": "x", "grid": GRID, "jobs": "2"}, "x.yaml: 'jobs' must be a positive integer, got '2'"),
+        ({"name": "x", "grid": GRID, "jobs": True}, "x.yaml: 'jobs' must be a positive integer, got True"),
+        ({"name": "x", "grid": GRID, "configs": [3]}, "x.yaml: 'configs' must be a list of config file paths, got [3]"),
+        ({"name": "x", "grid": {**GRID, "seed": [0, 0]}}, "x.yaml: grid.seed lists 0 twice"),
+        ({"name": "x", "grid": {**GRID, "seed": [-1]}}, "x.yaml: grid.seed[0]: a seed must be a non-negative integer, got int -1"),
+        (
+            {"name": "x", "grid": GRID, "runs": [{"task": "flocking", "backbone": "mlp", "seed": 1.5}]},
+            "x.yaml: runs[0].seed: a seed must be a non-negative integer, got float 1.5",
+        ),
+        (
+            {"name": "x", "grid": {**GRID, "robots": [4]}, "overide": {}},
+            "(and 1 more problem)",
+        ),
+    ],
+)
+def test_spec_errors_name_the_key_and_what_is_valid(tmp_path, spec, message):
+    path = write_spec(tmp_path / "x.yaml", spec)
+    with pytest.raises(SweepSpecError) as caught:
+        load_spec(path)
+    assert message in str(caught.value)
+    assert "\n" not in str(caught.value)
+
+
+def test_the_spec_classes_list_the_documented_keys():
+    from lemurs.studies.sweep import SpecFile
+    from lemurs.studies.sweep.spec import ExplicitRun, GridSpec
+
+    assert list(SpecFile.model_fields) == ["name", "description", "configs", "run_config", "grid", "runs", "overrides", "jobs"]
+    assert list(GridSpec.model_fields) == ["task", "backbone", "seed", "overrides"]
+    assert list(ExplicitRun.model_fields) == ["name", "task", "backbone", "seed", "overrides"]
+    spec = load_spec({"name": "x", "grid": {"task": ["fixed_swapping"], "backbone": ["lemurs"]}, "runs": [{"task": "flocking", "backbone": "mlp"}]})
+    assert spec.grid == {"task": ["fixed_swapping"], "backbone": ["self_attention"], "seed": [0]}  # alias resolved, seed 0
+    assert spec.runs == ({"task": "flocking", "backbone": "mlp", "seed": 0, "overrides": {}},)
+    unchecked = load_spec({"name": "x", "grid": {"task": ["not_registered"], "backbone": ["lemurs"]}}, check_names=False)
+    assert unchecked.grid["task"] == ["not_registered"] and unchecked.grid["backbone"] == ["lemurs"]

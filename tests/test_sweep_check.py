@@ -60,3 +60,24 @@ def test_a_real_sweep_whose_every_run_would_fail_is_refused_before_any_run(tmp_p
     with pytest.raises(SweepSpecError, match=r"unknown option --trainer\.max_stepz"):
         run_sweep(path, sweep_dir=tmp_path / "sweep", progress=False)
     assert not list((tmp_path / "sweep").glob("runs/*"))  # nothing started
+
+
+@pytest.mark.parametrize(
+    "where",
+    ["overrides", "grid.overrides", "runs"],
+)
+def test_the_cli_dry_run_rejects_a_misspelled_override_key_wherever_it_is(tmp_path: Path, capsys, where) -> None:
+    spec = yaml.safe_load(spec_file(tmp_path).read_text())
+    if where == "grid.overrides":
+        spec["grid"]["overrides"] = {"model.backbone_optionz.hidden_features": [[8, 8]]}
+    elif where == "runs":
+        spec["runs"] = [{"task": "flocking", "backbone": "self_attention", "overrides": {"model.backbone_optionz.hidden_features": [8, 8]}}]
+    else:
+        spec["overrides"]["model.backbone_optionz.hidden_features"] = [8, 8]
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    assert main([str(path), "--dry-run", "--sweep-dir", str(tmp_path / "sweep")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("lemurs sweep: error:")
+    assert "unknown option --model.backbone_optionz.hidden_features" in err and "--model.backbone_options" in err
+    assert not (tmp_path / "sweep").exists()

@@ -29,7 +29,6 @@ Python: :func:`compare` (the verb), :func:`collect_runs`, :func:`read_curve`.
 from __future__ import annotations
 
 import csv
-import io
 import json
 import math
 import os
@@ -42,6 +41,7 @@ import numpy as np
 import yaml
 
 from lemurs.files import atomic_write_text, atomic_write_with
+from lemurs.studies.tables import csv_text, markdown_table, mean_pm
 from lemurs.studies.sweep.index import load_index, read_summary
 from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
@@ -233,41 +233,6 @@ def _aggregate(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray,
     return steps, mean, np.nan_to_num(std)
 
 
-def _format(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        if math.isnan(value):
-            return ""
-        return f"{value:.3e}" if (value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e4)) else f"{value:.4g}"
-    return str(value)
-
-
-def _pm(mean: float, std: float) -> str:
-    if math.isnan(mean):
-        return ""
-    return _format(mean) + (f" ± {_format(std)}" if not math.isnan(std) else "")
-
-
-def _markdown(rows: list[dict[str, Any]], columns: list[tuple[str, str]]) -> str:
-    header = "| " + " | ".join(title for title, _ in columns) + " |"
-    rule = "|" + "|".join("---" for _ in columns) + "|"
-    lines = [header, rule]
-    for row in rows:
-        lines.append("| " + " | ".join(_format(row.get(key)) if not callable(key) else key(row) for _, key in columns) + " |")
-    return "\n".join(lines)
-
-
-def _csv(rows: list[dict[str, Any]]) -> str:
-    buffer = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()})
-    return buffer.getvalue()
-
-
 def _plot(
     path: Path,
     title: str,
@@ -430,11 +395,11 @@ def compare(
         group_columns.append(("variant", "variant"))
     group_columns += [
         ("runs", "runs"),
-        (f"best {metric}", lambda r: _pm(r[f"best_{metric}_mean"], r[f"best_{metric}_std"])),
-        (f"final {metric}", lambda r: _pm(r[f"final_{metric}_mean"], r[f"final_{metric}_std"])),
+        (f"best {metric}", lambda r: mean_pm(r[f"best_{metric}_mean"], r[f"best_{metric}_std"])),
+        (f"final {metric}", lambda r: mean_pm(r[f"final_{metric}_mean"], r[f"final_{metric}_std"])),
         ("parameters", "parameters"),
         ("steps", "steps"),
-        ("wall time (s)", lambda r: _pm(r["wall_time_s_mean"], r["wall_time_s_std"])),
+        ("wall time (s)", lambda r: mean_pm(r["wall_time_s_mean"], r["wall_time_s_std"])),
     ]
     run_columns: list[tuple[str, Any]] = [("run", "name"), ("task", "task"), ("backbone", "backbone")]
     if any(row["variant"] for row in run_rows):
@@ -458,18 +423,18 @@ def compare(
             "",
             "## Per task and backbone",
             "",
-            _markdown(group_rows, group_columns),
+            markdown_table(group_rows, group_columns),
             "",
             "## Per run",
             "",
-            _markdown(run_rows, run_columns),
+            markdown_table(run_rows, run_columns),
             "",
         ]
     )
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "comparison.md", markdown)
-    atomic_write_text(out_dir / "groups.csv", _csv(group_rows))
-    atomic_write_text(out_dir / "runs.csv", _csv(run_rows))
+    atomic_write_text(out_dir / "groups.csv", csv_text(group_rows))
+    atomic_write_text(out_dir / "runs.csv", csv_text(run_rows))
     return {
         "figure": figure,
         "markdown": out_dir / "comparison.md",

@@ -1,7 +1,11 @@
-"""Markdown tables: the one formatter of the reports (evaluation, scalability) and the benchmarks."""
+"""The tables of the studies: :func:`format_table` (the evaluation and scalability reports, the
+benchmarks) and the comparison's tables of a sweep (:func:`markdown_table`, :func:`csv_text`)."""
 
 from __future__ import annotations
 
+import csv
+import io
+import math
 from typing import Any
 
 
@@ -26,4 +30,43 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["format_table"]
+def format_number(value: Any) -> str:
+    """A table cell: floats to 4 significant digits (scientific when tiny or huge), NaN and None empty."""
+    if value is None:
+        return ""
+    if isinstance(value, float):
+        if math.isnan(value):
+            return ""
+        return f"{value:.3e}" if (value != 0 and (abs(value) < 1e-2 or abs(value) >= 1e4)) else f"{value:.4g}"
+    return str(value)
+
+
+def mean_pm(mean: float, std: float) -> str:
+    """``mean ± std`` (empty for a NaN mean; the mean alone for a NaN std)."""
+    if math.isnan(mean):
+        return ""
+    return format_number(mean) + (f" ± {format_number(std)}" if not math.isnan(std) else "")
+
+
+def markdown_table(rows: list[dict[str, Any]], columns: list[tuple[str, Any]]) -> str:
+    """A markdown table of ``rows`` with ``columns`` ``(title, key)``; a callable key computes the cell from the row."""
+    header = "| " + " | ".join(title for title, _ in columns) + " |"
+    rule = "|" + "|".join("---" for _ in columns) + "|"
+    lines = [header, rule]
+    for row in rows:
+        lines.append("| " + " | ".join(format_number(row.get(key)) if not callable(key) else key(row) for _, key in columns) + " |")
+    return "\n".join(lines)
+
+
+def csv_text(rows: list[dict[str, Any]]) -> str:
+    """``rows`` as CSV (the first row's keys as the header; NaN cells empty)."""
+    buffer = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buffer, fieldnames=list(rows[0]))
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: ("" if isinstance(v, float) and math.isnan(v) else v) for k, v in row.items()})
+    return buffer.getvalue()
+
+
+__all__ = ["csv_text", "format_number", "format_table", "markdown_table", "mean_pm"]
