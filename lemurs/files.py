@@ -41,6 +41,28 @@ def _fsync_folder(folder: Path) -> None:
 
 
 @contextlib.contextmanager
+def _replacing(path: Path, suffix: str = "") -> Iterator[Path]:
+    """A temporary file beside ``path`` that replaces it, fsync-ed, when the block ends.
+
+    The one place of the temporary file, the fsync and the ``os.replace``: an exception inside
+    the block removes the temporary file and leaves ``path`` as it was. The parent folder is
+    created when missing.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = _temporary_beside(path, suffix)
+    try:
+        yield temporary
+        with open(temporary, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(temporary, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            temporary.unlink()
+        raise
+    _fsync_folder(path.parent)
+
+
+@contextlib.contextmanager
 def atomic_open(path: str | os.PathLike, mode: str = "w", **open_options: Any) -> Iterator[IO[Any]]:
     """Open a temporary file beside ``path`` that replaces ``path`` when the block ends.
 
@@ -50,22 +72,10 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **open_options: Any) -
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open writes whole files: mode must be 'w' or 'wb', got {mode!r}")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if mode == "w":
         open_options.setdefault("encoding", "utf-8")
-    temporary = _temporary_beside(path)
-    try:
-        with open(temporary, mode, **open_options) as handle:
-            yield handle
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            temporary.unlink()
-        raise
-    _fsync_folder(path.parent)
+    with _replacing(Path(path)) as temporary, open(temporary, mode, **open_options) as handle:
+        yield handle
 
 
 def atomic_write_text(path: str | os.PathLike, text: str, *, newline: str | None = "") -> None:
@@ -84,18 +94,8 @@ def atomic_write_with(path: str | os.PathLike, write: Callable[[Path], Any]) -> 
     """Replace ``path`` with what ``write(temporary_path)`` writes there (for writers that
     take a file name, e.g. ``figure.savefig``); the temporary name keeps ``path``'s suffix."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = _temporary_beside(path, path.suffix)
-    try:
+    with _replacing(path, path.suffix) as temporary:
         write(temporary)
-        with open(temporary, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            temporary.unlink()
-        raise
-    _fsync_folder(path.parent)
 
 
 def atomic_torch_save(payload: Any, path: str | os.PathLike) -> None:
