@@ -1,6 +1,6 @@
 """Distances between the robots of a team over a trajectory, and the summary metrics of
 demonstrations (spec §4): the one home of the minimum inter-robot distance and of the
-close-pair count, used by the dataset metadata and by the evaluation (:mod:`lemurs.metrics`).
+close-pair count, used by the dataset metadata and by the evaluation (:mod:`lemurs.studies.metrics`).
 
 Pairs are the unordered robot pairs ``i < j`` of a team; the pairwise work is chunked so
 that about ``max_elements`` pair distances exist at once, whatever the team size or horizon.
@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from lemurs.tasks.base import STATE_DIM
-from lemurs.tasks.graphs import _squared_norm, _upper_pairs
+from lemurs.tasks.graphs import squared_norm, upper_pairs
 
 
 def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
@@ -28,9 +28,28 @@ def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     return trajectory, goal
 
 
+def final_goal_distance(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
+    """Distance of every robot's final position to its goal position, mean and max over robots.
+
+    ``d_i = ‖p_i(K) − p̄_i‖``. For flocking ``p̄_i`` is the origin, so this is the distance
+    of each robot to the origin (which the flock's spacing keeps away from zero). The one
+    home of the final goal distance: training's closed-loop score and the evaluation use it.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
+        output: ``(mean, max)``, ``[trials]`` each
+    """
+    if trajectory.dim() != 4 or trajectory.shape[-1] != STATE_DIM:
+        raise ValueError(f"trajectory must be [samples, trials, robots, 4], got {list(trajectory.shape)}")
+    if goal.shape != trajectory.shape[1:]:
+        raise ValueError(f"goal must be [trials, robots, 4] = {list(trajectory.shape[1:])}, got {list(goal.shape)}")
+    distance = torch.linalg.vector_norm(trajectory[-1, ..., :2] - goal[..., :2], dim=-1)
+    return distance.mean(dim=-1), distance.amax(dim=-1)
+
+
 def _pair_squared(x: Tensor, y: Tensor, low: Tensor, high: Tensor) -> Tensor:
     """Squared distances of the robot pairs (low, high); x, y ``[..., n]`` → ``[..., P]``."""
-    return _squared_norm(x.index_select(-1, high) - x.index_select(-1, low), y.index_select(-1, high) - y.index_select(-1, low))
+    return squared_norm(x.index_select(-1, high) - x.index_select(-1, low), y.index_select(-1, high) - y.index_select(-1, low))
 
 
 def _closest_all_frames(trajectory: Tensor, max_elements: int, closer_than: float | None) -> tuple[Tensor, Tensor | None]:
@@ -42,7 +61,7 @@ def _closest_all_frames(trajectory: Tensor, max_elements: int, closer_than: floa
     close = None if closer_than is None else torch.zeros(batch, dtype=torch.long, device=trajectory.device)
     if robots < 2:
         return result, close
-    low, high = _upper_pairs(robots, str(trajectory.device))
+    low, high = upper_pairs(robots, str(trajectory.device))
     pairs = low.numel()
     x, y = trajectory[..., 0], trajectory[..., 1]
     team_chunk = max(1, min(batch, max_elements // pairs))
@@ -109,7 +128,7 @@ def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 20, st
     if samples <= 2 * stride or robots <= 8:
         return _min_distance_all_frames(trajectory, max_elements)
     device = trajectory.device
-    low, high = _upper_pairs(robots, str(device))
+    low, high = upper_pairs(robots, str(device))
     pairs = low.numel()
     measured = torch.arange(0, samples, stride, device=device)
     if int(measured[-1]) != samples - 1:
@@ -118,7 +137,7 @@ def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 20, st
     x = trajectory[..., 0].contiguous()  # [K, B, n]
     y = trajectory[..., 1].contiguous()
     flat_x, flat_y = x.view(-1), y.view(-1)
-    step_length = torch.sqrt(_squared_norm(x[1:] - x[:-1], y[1:] - y[:-1]))  # [K-1, B, n]
+    step_length = torch.sqrt(squared_norm(x[1:] - x[:-1], y[1:] - y[:-1]))  # [K-1, B, n]
     path = torch.cat([step_length.new_zeros(1, batch, robots), step_length.cumsum(0)])  # from sample 0
     segment_path = path[segment_end] - path[segment_start]  # [S-1, B, n]
     offsets = torch.arange(1, stride, device=device)
@@ -153,7 +172,7 @@ def min_inter_robot_distance(trajectory: Tensor, max_elements: int = 1 << 20, st
             frames = torch.minimum(segment_start[segment][:, None] + offsets, segment_end[segment][:, None])
             row = (frames * batch + (team + b0)[:, None]) * robots  # [C, stride - 1]
             first, second = row + block_low[pair][:, None], row + block_high[pair][:, None]
-            candidate = _squared_norm(
+            candidate = squared_norm(
                 flat_x.take(second) - flat_x.take(first), flat_y.take(second) - flat_y.take(first)
             ).amin(1)
             best = best.scatter_reduce(0, team, candidate, reduce="amin")

@@ -13,7 +13,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_pairs", "neighbour_edges", "ring_graph", "ring_pairs"]
+__all__ = ["CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_pairs", "neighbour_edges", "ring_graph", "ring_pairs", "squared_norm", "upper_pairs"]
 
 
 @dataclass(frozen=True)
@@ -94,13 +94,14 @@ def ring_graph(batch: int, robots: int, device: torch.device | str | None = None
     return _ring_graph_cached(int(batch), int(robots), str(torch.device(device or "cpu")))
 
 
-def _squared_norm(offset_x: Tensor, offset_y: Tensor) -> Tensor:
+def squared_norm(offset_x: Tensor, offset_y: Tensor) -> Tensor:
     """dx² + dy², written once so that both disk-graph methods round identically."""
     return offset_x * offset_x + offset_y * offset_y
 
 
 @lru_cache(maxsize=32)
-def _upper_pairs(robots: int, device: str) -> tuple[Tensor, Tensor]:
+def upper_pairs(robots: int, device: str) -> tuple[Tensor, Tensor]:
+    """The unordered robot pairs ``i < j`` of a team of ``robots``: ``(low, high)``, ``[P]`` each (cached)."""
     low, high = torch.triu_indices(robots, robots, 1, device=device)
     return low, high
 
@@ -112,11 +113,11 @@ def _disk_pairs_bruteforce(positions: Tensor, radius: float) -> tuple[Tensor, Te
     (low, high).
     """
     batch, robots, _ = positions.shape
-    low, high = _upper_pairs(robots, str(positions.device))
+    low, high = upper_pairs(robots, str(positions.device))
     x, y = positions[..., 0].contiguous(), positions[..., 1].contiguous()
     offset_x = x.index_select(1, high) - x.index_select(1, low)  # [B, P]
     offset_y = y.index_select(1, high) - y.index_select(1, low)
-    squared = _squared_norm(offset_x, offset_y)
+    squared = squared_norm(offset_x, offset_y)
     linear = (squared < radius * radius).view(-1).nonzero().squeeze(1)  # sorted (team, pair)
     pairs = low.numel()
     team_offset = (linear // pairs) * robots
@@ -177,7 +178,7 @@ def _disk_pairs_cells(positions: Tensor, radius: float) -> tuple[Tensor, Tensor,
     within = torch.arange(total, device=device) - first.repeat_interleave(count, output_size=total)
     neighbour = order[start.repeat_interleave(count, output_size=total) + within]
     offset = flat.index_select(0, neighbour) - flat.index_select(0, ego)
-    squared = _squared_norm(offset[:, 0], offset[:, 1])
+    squared = squared_norm(offset[:, 0], offset[:, 1])
     same_cell = key.index_select(0, neighbour) == key.index_select(0, ego)
     keep = (squared < radius * radius) & (~same_cell | (neighbour > ego))
     ego, neighbour = ego[keep], neighbour[keep]

@@ -23,6 +23,7 @@ import test_backbones as backbone_tests
 import test_deploy as deploy_tests
 import test_head as head_tests
 import test_tasks as task_tests
+from guides import blocks as guide_blocks
 from lemurs.cli import list_main
 from lemurs.tasks import TASKS, create_task, list_tasks
 from lemurs.tasks.base import Task
@@ -34,7 +35,7 @@ NAME, ALIAS, PACKAGE = "guide_example_task", "guide_example_circle", "guide_exam
 
 def blocks(language: str) -> list[str]:
     """The guide's fenced code blocks of one language, in order."""
-    return re.findall(rf"^```{language}\n(.*?)^```", GUIDE.read_text(), flags=re.DOTALL | re.MULTILINE)
+    return guide_blocks(GUIDE.name, language)
 
 
 def renamed(code: str) -> str:

@@ -99,13 +99,16 @@ def test_no_other_module_replaces_files_by_itself() -> None:
 
 
 def test_finite_or_none_has_one_home() -> None:
-    from lemurs import evaluate, metrics
+    from lemurs import numbers
+    from lemurs.studies import evaluate, evaluation_report, metrics
     from lemurs.training import loggers, summary
 
-    assert summary.finite_or_none is metrics.finite_or_none
-    assert evaluate.finite_or_none is metrics.finite_or_none
+    assert summary.finite_or_none is numbers.finite_or_none
+    assert evaluate.finite_or_none is numbers.finite_or_none
+    assert evaluation_report.finite_or_none is numbers.finite_or_none
     assert not hasattr(loggers, "finite_or_none")
-    finite_or_none = metrics.finite_or_none
+    assert not hasattr(metrics, "finite_or_none")
+    finite_or_none = numbers.finite_or_none
     assert finite_or_none(None) is None
     assert finite_or_none(float("nan")) is None
     assert finite_or_none(-math.inf) is None

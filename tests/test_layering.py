@@ -1,48 +1,56 @@
-"""The package's layering, read from the source with ``ast``: module sizes, no import cycles,
-a core that never imports training or Lightning, and backbones and tasks that depend only on
-their base classes, the shared layers and their registries (``docs/architecture.md``).
+"""The package's layering, read from the source with ``ast`` (``docs/architecture.md``): every
+module imports, none is over the size limit, imports form no cycle, each room imports only the
+rooms below it (core → data → training → studies → benchmarks), the core and the data room never
+load Lightning, no module takes another's private names, and backbones and tasks depend only on
+their base classes, the shared layers and their registries.
 
 Every ``import`` counts, at module level or inside a function: a lazy import is still a
 dependency. An import of ``pkg.sub`` is an edge to ``pkg.sub`` only (not to ``pkg``'s
-``__init__``, which Python runs first but which only gathers names).
+``__init__``, which Python runs first but which only gathers names). There are no exemptions:
+a module that breaks a rule is fixed (split, or its import moved), not listed here.
 """
 
 from __future__ import annotations
 
 import ast
+import importlib
 import subprocess
 import sys
 import tomllib
 from functools import cache
 from pathlib import Path
 
+import pytest
+
 REPOSITORY = Path(__file__).resolve().parents[1]
 #: No module is longer than this (the issue asks for about 500 lines).
 MAX_LINES = 550
-#: Modules of the studies room still being split (``lemurs.sweep`` into a package, the
-#: evaluation apart from the scalability study). Exempt only while they exist and break the
-#: rule; one that no longer does must leave these lists.
-PENDING_SPLIT = {"lemurs.sweep", "lemurs.evaluate"}
-PENDING_CYCLES = [{"lemurs.evaluate", "lemurs.scalability"}]
-#: The core: the policy and what it needs, its deployment, checkpoints and losses.
-CORE = (
-    "lemurs.head",
-    "lemurs.energy",
-    "lemurs.neighbourhood",
-    "lemurs.operators",
-    "lemurs.registry",
-    "lemurs.deploy",
-    "lemurs.checkpoints",
-    "lemurs.losses",
-    "lemurs.files",
-)
+#: The rooms, lowest first; a module imports only modules of its own room or of rooms before it.
+#: ``core`` is every module of ``lemurs/`` not in another room, with the tasks and backbones.
+ROOMS = ("core", "data", "training", "studies", "benchmarks", "cli")
+ROOM_PACKAGES = {
+    "lemurs.data": "data",
+    "lemurs.training": "training",
+    "lemurs.studies": "studies",
+    "lemurs.benchmarks": "benchmarks",
+    "lemurs.bench": "benchmarks",
+    "lemurs.cli": "cli",
+}
 #: Rooms that must stay importable without Lightning (``lemurs generate``, the tasks, a
-#: deployed policy), besides the core.
-LIGHTNING_FREE = ("lemurs", "lemurs.backbones", "lemurs.tasks", "lemurs.data")
+#: deployed policy).
+LIGHTNING_FREE = ("core", "data")
 LIGHTNING = {"lightning", "pytorch_lightning", "lightning_fabric"}
 #: What a backbone or task module may import from the package (besides torch and friends).
 BACKBONE_ALLOWED = {"lemurs.backbones.base", "lemurs.backbones.registry", "lemurs.backbones.layers", "lemurs.registry"}
 TASK_ALLOWED = {"lemurs.tasks.base", "lemurs.tasks.graphs", "lemurs.tasks.swapping", "lemurs.tasks.registry", "lemurs.registry"}
+
+
+def room(name: str) -> str:
+    """The room of module ``name``."""
+    for package, found in ROOM_PACKAGES.items():
+        if name == package or name.startswith(package + "."):
+            return found
+    return "core"
 
 
 @cache
@@ -59,6 +67,13 @@ def modules() -> dict[str, Path]:
     return found
 
 
+def _resolve(node: ast.ImportFrom, package: str) -> str:
+    if not node.level:
+        return node.module or ""
+    parts = package.split(".")
+    return ".".join(parts[: len(parts) - node.level + 1] + ([node.module] if node.module else []))
+
+
 @cache
 def imports(name: str) -> tuple[frozenset[str], frozenset[str]]:
     """``(package modules, top-level external packages)`` that module ``name`` imports."""
@@ -69,11 +84,7 @@ def imports(name: str) -> tuple[frozenset[str], frozenset[str]]:
         if isinstance(node, ast.Import):
             targets = [alias.name for alias in node.names]
         elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                parts = package.split(".")
-                source = ".".join(parts[: len(parts) - node.level + 1] + ([node.module] if node.module else []))
-            else:
-                source = node.module or ""
+            source = _resolve(node, package)
             targets = [f"{source}.{alias.name}" if f"{source}.{alias.name}" in known else source for alias in node.names]
         else:
             continue
@@ -86,6 +97,20 @@ def imports(name: str) -> tuple[frozenset[str], frozenset[str]]:
             if target != name:
                 internal.add(target)
     return frozenset(internal), frozenset(external)
+
+
+def private_imports(name: str) -> list[str]:
+    """``from M import _name`` lines of module ``name`` that take a private name of another package module."""
+    path = modules()[name]
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            source = _resolve(node, package)
+            private = [a.name for a in node.names if a.name.startswith("_") and not a.name.startswith("__")]
+            if source.split(".")[0] == "lemurs" and source != name and private:
+                found.append(f"from {source} import {', '.join(private)}")
+    return found
 
 
 def reachable(name: str) -> set[str]:
@@ -146,6 +171,16 @@ def test_the_graph_is_read_from_the_source():
     assert imports("lemurs.backbones.mlp")[0] == {"lemurs.backbones.layers", "lemurs.backbones.registry"}
     assert "lightning" in imports("lemurs.training.module")[1]
     assert "lemurs.training.closed_loop" in reachable("lemurs.training")
+    assert [room(n) for n in ("lemurs.head", "lemurs.tasks.flocking", "lemurs.data.cache", "lemurs.training", "lemurs.studies.sweep.plan", "lemurs.bench")] == [
+        "core", "core", "data", "training", "studies", "benchmarks"
+    ]
+
+
+def test_every_package_folder_is_installed():
+    """pyproject.toml's package list names every folder of the package (else it is not installed)."""
+    config = tomllib.loads((REPOSITORY / "pyproject.toml").read_text())
+    packages = {name for name, path in modules().items() if path.name == "__init__.py"}
+    assert packages == set(config["tool"]["setuptools"]["packages"])
 
 
 def test_a_cycle_is_found(monkeypatch, tmp_path):
@@ -153,12 +188,14 @@ def test_a_cycle_is_found(monkeypatch, tmp_path):
     (tmp_path / "a.py").write_text("from lemurs.b import x\n")
     (tmp_path / "b.py").write_text("def f():\n    import lemurs.c\n")
     (tmp_path / "c.py").write_text("from . import a\n")
-    (tmp_path / "d.py").write_text("import lemurs.a\n")
+    (tmp_path / "d.py").write_text("import lemurs.a\nfrom lemurs.b import _hidden, shown, __version__\n")
     made_up = {f"lemurs.{name}": tmp_path / f"{name}.py" for name in "abcd"}
     monkeypatch.setattr(sys.modules[__name__], "modules", lambda: made_up)
     imports.cache_clear()
     try:
         assert import_cycles() == [{"lemurs.a", "lemurs.b", "lemurs.c"}]
+        assert private_imports("lemurs.d") == ["from lemurs.b import _hidden"]
+        assert private_imports("lemurs.a") == []
     finally:
         imports.cache_clear()
 
@@ -166,44 +203,51 @@ def test_a_cycle_is_found(monkeypatch, tmp_path):
 # -- the rules -------------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("name", sorted(name for name in modules() if not name.endswith(".__main__")))
+def test_every_module_imports(name):
+    importlib.import_module(name)
+
+
 def test_no_module_is_longer_than_the_limit():
     lengths = {name: len(path.read_text().splitlines()) for name, path in modules().items()}
-    too_long = {name: lines for name, lines in lengths.items() if lines > MAX_LINES and name not in PENDING_SPLIT}
-    assert too_long == {}
-    settled = {name for name in PENDING_SPLIT if name in lengths and lengths[name] <= MAX_LINES}
-    assert settled == set(), "split: remove these from PENDING_SPLIT"
+    assert {name: lines for name, lines in lengths.items() if lines > MAX_LINES} == {}
 
 
 def test_there_are_no_import_cycles():
-    cycles = import_cycles()
-    assert [cycle for cycle in cycles if cycle not in PENDING_CYCLES] == []
-    settled = [cycle for cycle in PENDING_CYCLES if cycle not in cycles and cycle <= set(modules())]
-    assert settled == [], "no longer a cycle: remove it from PENDING_CYCLES"
+    assert import_cycles() == []
 
 
-def test_the_core_never_imports_training_or_lightning():
-    for name in CORE:
-        assert name in modules()
-        reached = reachable(name) | {name}
-        assert [module for module in reached if module.startswith("lemurs.training")] == [], name
-        assert {external for module in reached for external in imports(module)[1]} & LIGHTNING == set(), name
-
-
-def test_data_tasks_and_backbones_never_import_lightning():
-    for room in LIGHTNING_FREE:
-        members = {room} if room == "lemurs" else {name for name in modules() if name == room or name.startswith(room + ".")}
-        reached = {module for member in members for module in reachable(member) | {member}}
-        assert [module for module in reached if module.startswith("lemurs.training")] == [], room
-        assert {external for module in reached for external in imports(module)[1]} & LIGHTNING == set(), room
-
-
-def test_importing_the_lightning_free_rooms_does_not_load_lightning():
-    code = (
-        "import sys, lemurs, lemurs.data, lemurs.checkpoints, lemurs.deploy, lemurs.losses; "
-        "print(sorted(m for m in sys.modules if m.split('.')[0] in {'lightning', 'pytorch_lightning'}))"
+def test_each_room_imports_only_itself_and_the_rooms_below():
+    """The core never imports data, training or studies; training never imports studies; ..."""
+    upward = sorted(
+        f"{name} ({room(name)}) -> {target} ({room(target)})"
+        for name in modules()
+        for target in imports(name)[0]
+        if ROOMS.index(room(target)) > ROOMS.index(room(name))
     )
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert upward == []
+
+
+def test_the_core_and_the_data_room_never_import_lightning():
+    for name in modules():
+        if room(name) in LIGHTNING_FREE:
+            assert imports(name)[1] & LIGHTNING == set(), name
+
+
+def test_importing_the_core_and_the_data_room_loads_neither_lightning_nor_the_rooms_above():
+    names = sorted(name for name in modules() if room(name) in LIGHTNING_FREE)
+    code = (
+        "import importlib, sys\n"
+        "for name in sys.argv[1:]: importlib.import_module(name)\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in {'lightning', 'pytorch_lightning'} "
+        "or m.startswith(('lemurs.training', 'lemurs.studies', 'lemurs.benchmarks'))))\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, timeout=300, check=True)
     assert result.stdout.strip() == "[]"
+
+
+def test_no_module_imports_another_modules_private_names():
+    assert {name: found for name in modules() if (found := private_imports(name))} == {}
 
 
 def test_backbones_depend_only_on_their_base_the_shared_layers_and_the_registry():

@@ -1,4 +1,4 @@
-"""Metric functions of :mod:`lemurs.metrics` against hand-computed cases."""
+"""Metric functions of :mod:`lemurs.studies.metrics` against hand-computed cases."""
 
 from __future__ import annotations
 
@@ -7,10 +7,9 @@ import math
 import pytest
 import torch
 
-from lemurs.metrics import (
+from lemurs.studies.metrics import (
     along_trajectory,
     energy_nonincreasing_fraction,
-    final_goal_distance,
     goal_reached,
     policy_energy,
     policy_matching_error,
@@ -19,7 +18,7 @@ from lemurs.metrics import (
     summarise,
     trajectory_loss,
 )
-from lemurs.tasks.distances import closest_approach, min_inter_robot_distance
+from lemurs.tasks.distances import closest_approach, final_goal_distance, min_inter_robot_distance
 
 
 def team(positions: list[list[list[float]]]) -> torch.Tensor:
@@ -147,10 +146,10 @@ def test_one_minimum_distance_by_hand_for_three_robots_over_two_samples() -> Non
 
 
 def test_the_evaluation_proximity_is_the_tasks_closest_approach(monkeypatch) -> None:
-    import lemurs.metrics
+    import lemurs.studies.metrics
 
     calls = []
-    monkeypatch.setattr(lemurs.metrics, "closest_approach", lambda *args: calls.append(args) or ("min", "pairs"))
+    monkeypatch.setattr(lemurs.studies.metrics, "closest_approach", lambda *args: calls.append(args) or ("min", "pairs"))
     trajectory = torch.zeros(2, 1, 3, 4)
     assert proximity(trajectory, collision_distance=0.3, max_elements=7) == ("min", "pairs")
     assert calls[0][0] is trajectory and calls[0][1:] == (0.3, 7)
@@ -220,3 +219,14 @@ def test_summarise_over_finite_values() -> None:
     assert summary == {"mean": 2.0, "std": 1.0, "min": 1.0, "max": 3.0, "count": 3, "total": 4}
     assert summarise([5.0])["std"] == 0.0
     assert summarise([float("inf")])["mean"] is None
+
+
+def test_final_goal_distance_has_one_home() -> None:
+    from lemurs.studies import evaluate, metric_table, metrics
+    from lemurs.tasks import distances
+    from lemurs.training import closed_loop
+
+    assert closed_loop.final_goal_distance is distances.final_goal_distance
+    assert evaluate.final_goal_distance is distances.final_goal_distance
+    assert metric_table.final_goal_distance is distances.final_goal_distance
+    assert not hasattr(metrics, "final_goal_distance")

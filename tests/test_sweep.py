@@ -25,9 +25,9 @@ from pathlib import Path
 import pytest
 import yaml
 
-from lemurs import sweep as sweep_module
+from lemurs.studies import sweep as sweep_module
 from lemurs import training
-from lemurs.sweep import (
+from lemurs.studies.sweep import (
     SweepError,
     SweepSpecError,
     expand_runs,
@@ -417,7 +417,7 @@ def test_ctrl_c_stops_the_children_and_the_index_says_which_runs_were_interrupte
     driver.write_text(
         "import signal, sys\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)  # a background job starts with SIGINT ignored\n"
-        "from lemurs.sweep import run_sweep\n"
+        "from lemurs.studies.sweep import run_sweep\n"
         f"result = run_sweep({str(path)!r}, sweep_dir={str(sweep_dir)!r}, jobs=2, command={command + ['--fake_sleep=60']!r}, grace=5)\n"
         "sys.exit(130 if result.interrupted else 0)\n"
     )
@@ -578,7 +578,7 @@ def test_ray_launcher_runs_every_run_as_a_task_on_an_existing_cluster(tmp_path, 
     driver.write_text(
         "import signal, sys\n"
         "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
-        "from lemurs.sweep import run_sweep\n"
+        "from lemurs.studies.sweep import run_sweep\n"
         f"result = run_sweep({str(path)!r}, sweep_dir={str(sleepy_dir)!r}, launcher='ray', ray_address={ray_head!r}, "
         f"command={command + ['--fake_sleep=120']!r}, grace=5)\n"
         "sys.exit(130 if result.interrupted else 0)\n"
@@ -797,7 +797,7 @@ TINY_REAL = {
 
 
 def test_tiny_real_sweep_end_to_end(tmp_path):
-    from lemurs.compare import compare
+    from lemurs.studies.compare import compare
 
     path = write_spec(tmp_path / "tiny_real.yaml", TINY_REAL)
     sweep_dir = tmp_path / "sweep"
@@ -839,3 +839,52 @@ def test_tiny_real_sweep_end_to_end(tmp_path):
     markdown = (sweep_dir / "compare" / "comparison.md").read_text()
     assert "| fixed_swapping | self_attention | 2 |" in markdown and " ± " in markdown
     assert "| fixed_swapping-self_attention-s0-jformbogus | fixed_swapping | self_attention | j_form=bogus | 0 | failed |" in markdown
+
+
+# --------------------------------------------------------------------------------------
+# The typed spec: errors name the key and the valid keys
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "spec, message",
+    [
+        (
+            {"name": "x", "runs": [{"task": "flocking", "backbone": "mlp", "sed": 1}]},
+            "x.yaml: runs[0]: unknown key 'sed' (did you mean 'seed'?); valid keys: name, task, backbone, seed, overrides",
+        ),
+        ({"name": "x", "grid": GRID, "jobs": "2"}, "x.yaml: 'jobs' must be a positive integer, got '2'"),
+        ({"name": "x", "grid": GRID, "jobs": True}, "x.yaml: 'jobs' must be a positive integer, got True"),
+        ({"name": "x", "grid": GRID, "configs": [3]}, "x.yaml: 'configs' must be a list of config file paths, got [3]"),
+        ({"name": "x", "grid": {**GRID, "seed": [0, 0]}}, "x.yaml: grid.seed lists 0 twice"),
+        ({"name": "x", "grid": {**GRID, "seed": [-1]}}, "x.yaml: grid.seed[0]: a seed must be a non-negative integer, got int -1"),
+        (
+            {"name": "x", "grid": GRID, "runs": [{"task": "flocking", "backbone": "mlp", "seed": 1.5}]},
+            "x.yaml: runs[0].seed: a seed must be a non-negative integer, got float 1.5",
+        ),
+        (
+            {"name": "x", "grid": {**GRID, "robots": [4]}, "overide": {}},
+            "(and 1 more problem)",
+        ),
+    ],
+)
+def test_spec_errors_name_the_key_and_what_is_valid(tmp_path, spec, message):
+    path = write_spec(tmp_path / "x.yaml", spec)
+    with pytest.raises(SweepSpecError) as caught:
+        load_spec(path)
+    assert message in str(caught.value)
+    assert "\n" not in str(caught.value)
+
+
+def test_the_spec_classes_list_the_documented_keys():
+    from lemurs.studies.sweep import SpecFile
+    from lemurs.studies.sweep.spec import ExplicitRun, GridSpec
+
+    assert list(SpecFile.model_fields) == ["name", "description", "configs", "run_config", "grid", "runs", "overrides", "jobs"]
+    assert list(GridSpec.model_fields) == ["task", "backbone", "seed", "overrides"]
+    assert list(ExplicitRun.model_fields) == ["name", "task", "backbone", "seed", "overrides"]
+    spec = load_spec({"name": "x", "grid": {"task": ["fixed_swapping"], "backbone": ["lemurs"]}, "runs": [{"task": "flocking", "backbone": "mlp"}]})
+    assert spec.grid == {"task": ["fixed_swapping"], "backbone": ["self_attention"], "seed": [0]}  # alias resolved, seed 0
+    assert spec.runs == ({"task": "flocking", "backbone": "mlp", "seed": 0, "overrides": {}},)
+    unchecked = load_spec({"name": "x", "grid": {"task": ["not_registered"], "backbone": ["lemurs"]}}, check_names=False)
+    assert unchecked.grid["task"] == ["not_registered"] and unchecked.grid["backbone"] == ["lemurs"]

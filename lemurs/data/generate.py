@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from typing import Sequence
@@ -10,13 +9,16 @@ from typing import Sequence
 from lemurs.data.cache import usage_line
 from lemurs.data.dataset import DatasetCacheError, dataset_config, generate_dataset
 from lemurs.registry import UnknownNameError
+from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
-__all__ = ["generate_main"]
+__all__ = ["build_parser", "generate_main"]
 
 
-def _generate_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def build_parser() -> VerbParser:
+    """The parser of ``lemurs generate``."""
+    parser = VerbParser(
         prog="lemurs generate",
+        one_line_errors=False,
         description="Generate (or reuse) a cached demonstration dataset and print its metrics.",
     )
     parser.add_argument("--task", required=True, help="task name (see `lemurs list`)")
@@ -35,11 +37,9 @@ def _generate_parser() -> argparse.ArgumentParser:
 
 def generate_main(argv: Sequence[str] | None = None) -> int:
     """``lemurs generate``: returns 0 on success, 2 for bad arguments, 1 for a corrupt cache."""
-    parser = _generate_parser()
-    try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    except SystemExit as exit_:  # argparse printed the usage error (or --help)
-        return int(exit_.code or 0)
+    args, code = parse_or_exit_code(build_parser(), argv)
+    if code is not None:  # --help (0), or the usage error printed (2)
+        return code
     try:
         dataset_config(args.task, args.robots, args.trajectories, args.samples, args.seed, args.variant, args.step)
     except (UnknownNameError, ValueError) as error:

@@ -14,7 +14,7 @@ import lightning.pytorch as pl
 from lightning.pytorch.callbacks import ModelCheckpoint
 
 from lemurs.files import atomic_write_text
-from lemurs.metrics import finite_or_none
+from lemurs.numbers import finite_or_none
 from lemurs.training.callbacks import RunRecorder
 from lemurs.training.module import LemursModule
 from lemurs.training.resume import keep_recorded

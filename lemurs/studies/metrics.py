@@ -15,7 +15,6 @@ Conventions:
 
 from __future__ import annotations
 
-import math
 from typing import Any, Callable, Sequence
 
 import torch
@@ -70,22 +69,6 @@ def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, inc
         error = error[1:]
     loss = error.sum(dim=(2, 3)).mean(dim=0)
     return loss / learned.shape[2] if per_robot else loss
-
-
-def final_goal_distance(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
-    """Distance of every robot's final position to its goal position, mean and max over robots.
-
-    ``d_i = ‖p_i(K) − p̄_i‖``. For flocking ``p̄_i`` is the origin, so this is the distance
-    of each robot to the origin (which the flock's spacing keeps away from zero).
-
-    Shapes:
-        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
-        output: ``(mean, max)``, ``[trials]`` each
-    """
-    _check_trajectory(trajectory)
-    _check_goal(trajectory, goal)
-    distance = torch.linalg.vector_norm(trajectory[-1, ..., :2] - goal[..., :2], dim=-1)
-    return distance.mean(dim=-1), distance.amax(dim=-1)
 
 
 def shared_goal(goal: Tensor) -> bool:
@@ -292,12 +275,3 @@ def summarise(values: Tensor | Sequence[float]) -> dict[str, Any]:
         "count": count,
         "total": total,
     }
-
-
-def finite_or_none(value: Any) -> float | None:
-    """``value`` (a number or a one-element tensor) as a float for strict JSON: ``None`` when
-    it is missing (``None``), NaN or infinite."""
-    if value is None:
-        return None
-    value = float(value.item() if isinstance(value, Tensor) else value)
-    return value if math.isfinite(value) else None
