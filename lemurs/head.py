@@ -10,7 +10,9 @@ policy ``u`` and rolls out the closed loop with torchdiffeq. Two structures:
   Then ``ṗ = ∂H/∂v = v`` exactly, so the desired flow *is* what the robots execute,
   ``u = −∇_p U + (J_vv − R_vv) v`` and along the executed closed loop
   ``dH/dt = −vᵀ R_vv v ≤ 0`` for any weights. ``U`` is anchored at the task's goal layout
-  (``U = 0``, ``∇U = 0`` with every robot on its goal).
+  (``U = 0``, ``∇U = 0`` with every robot on its goal). With ``own_gains`` (the recipe's
+  default in the configs) ``U`` also holds every robot's own spring to its goal and ``R_vv``
+  its own damping, two learned scalars: ``u_i ⊃ −k (p_i − p̄_i) − c v_i``.
 * ``"paper"`` (the paper's head as printed): ``R`` with 4×4 blocks
   ``[R]_ij = −(Z_ij + Z_ji)``, ``[R]_ii = Z_ii + Σ_j (Z_ij + Z_ji)``, ``Z_ij = B_ij B_ijᵀ``
   (**Decision**: ``B Bᵀ`` instead of the paper's plain reshape); ``J`` the per-robot gyrator
