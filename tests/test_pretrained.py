@@ -23,7 +23,8 @@ def test_one_example_per_task():
 @pytest.mark.parametrize("path", PRETRAINED, ids=lambda path: path.stem)
 def test_pretrained_example_runs(path):
     policy = load_policy(path)
-    assert policy.backbone_name == "self_attention" and policy.num_parameters() == 2208
+    own_gains = 2 if policy.own_gains else 0  # the recipe's own spring and damping scalars
+    assert policy.backbone_name == "self_attention" and policy.num_parameters() == 2208 + own_gains
     assert path.stem.startswith(policy.task.name)
     assert checkpoint_metadata(path)["best_val_loss"] > 0
     for robots in (4, 12):
