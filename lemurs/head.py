@@ -39,7 +39,7 @@ from torchdiffeq import odeint, odeint_adjoint
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
 from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding, paper_energy_tokens, squash_tokens
 from lemurs.neighbourhood import expand_hops, live_edge_weights, padded_neighbourhoods, relative_from_members
-from lemurs.operators import laplacian_apply, skew_apply
+from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
 
 J_FORMS = ("gyrator", "general")
@@ -481,24 +481,9 @@ class PortHamiltonianPolicy(nn.Module):
         return odeint(field, state, times, method=method, **options)
 
     def dense_operators(self, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
-        """Full ``J`` and ``R``, ``[B, 4n, 4n]`` each, for checks on small teams.
-
-        Built by applying the same pairwise operators as the hot path to the basis
-        vectors, so it checks what the policy really uses.
-        """
-        batch, robots = state.shape[0], state.shape[1]
-        with torch.no_grad():
-            rj_tokens, _ = self.tokens(state, goal)
-            r_encoding, j_encoding = self.r_encoder(rj_tokens), self.j_encoder(rj_tokens)
-            size = robots * STATE
-            columns_j, columns_r = [], []
-            for k in range(size):
-                basis = torch.zeros(batch, size, dtype=state.dtype, device=state.device)
-                basis[:, k] = 1.0
-                flat = basis.view(-1, STATE)
-                columns_j.append(self.apply_interconnection(j_encoding, rj_tokens, flat).view(batch, size))
-                columns_r.append(self.apply_dissipation(r_encoding, rj_tokens, flat).view(batch, size))
-        return torch.stack(columns_j, dim=-1), torch.stack(columns_r, dim=-1)
+        """Full ``J`` and ``R``, ``[B, 4n, 4n]`` each, for checks on small teams
+        (:func:`lemurs.operators.dense_operators`)."""
+        return dense_operators(self, state, goal)
 
     def forward(self, state: Tensor, goal: Tensor) -> Tensor:
         """Same as :meth:`control`."""

@@ -1,11 +1,13 @@
 """The pairwise operators that apply R and J without forming them (cost O(edges), spec §3).
 
 Both work per (ego, member) token of a :class:`~lemurs.backbones.base.TokenSet` and scatter
-into the rows of the robots involved; :meth:`lemurs.head.PortHamiltonianPolicy.dense_operators`
-applies them to basis vectors to build the matrices for checks.
+into the rows of the robots involved; :func:`dense_operators` applies
+them to basis vectors to build the matrices for checks.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -46,3 +48,26 @@ def skew_apply(block: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
     forward = (block * vector[tokens.member].unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
     backward = (block * vector[:, None, :, None]).sum(-2)  # Z_esᵀ g_e
     return forward.index_add(0, tokens.member.reshape(-1), -backward.reshape(-1, dim))
+
+
+def dense_operators(policy: Any, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
+    """Full ``J`` and ``R`` of a :class:`~lemurs.head.PortHamiltonianPolicy`, ``[B, 4n, 4n]``
+    each, for checks on small teams.
+
+    Built by applying the same pairwise operators as the hot path to the basis vectors, so it
+    checks what the policy really uses.
+    """
+    batch, robots = state.shape[0], state.shape[1]
+    width = state.shape[-1]
+    with torch.no_grad():
+        rj_tokens, _ = policy.tokens(state, goal)
+        r_encoding, j_encoding = policy.r_encoder(rj_tokens), policy.j_encoder(rj_tokens)
+        size = robots * width
+        columns_j, columns_r = [], []
+        for k in range(size):
+            basis = torch.zeros(batch, size, dtype=state.dtype, device=state.device)
+            basis[:, k] = 1.0
+            flat = basis.view(-1, width)
+            columns_j.append(policy.apply_interconnection(j_encoding, rj_tokens, flat).view(batch, size))
+            columns_r.append(policy.apply_dissipation(r_encoding, rj_tokens, flat).view(batch, size))
+    return torch.stack(columns_j, dim=-1), torch.stack(columns_r, dim=-1)
