@@ -1,8 +1,8 @@
 # Paper protocol (Sec. Results, spec §4): flocking with the LEMURS: the paper's self-attention encoder (2208 parameters at any n).
 #   lemurs fit --config configs/base.yaml --config configs/experiments/flocking-self_attention.yaml --seed_everything 0
 # (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
-# measured in closed loop (docs/results.md): the matched head with every robot's own learned
-# spring to its goal and damping (model.own_gains), teams of 8 and 16 robots mixed
+# measured in closed loop (docs/results.md): the matched head (without the own gains of the
+# swapping configs: here they cost collision margin, min distance 0.06x the expert's at n = 12), teams of 8 and 16 robots mixed
 # into every batch, the best checkpoint chosen by the final distance after 10 s at n = 4 and 12.
 # The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
 # adding --data.mixed_robots '[]'.
@@ -18,7 +18,7 @@ model:
   lr: 0.001
   structure: matched
   anchor: deviation
-  own_gains: true           # every robot's own learned spring to its goal and damping
+  own_gains: false          # measured: on flocking the own spring costs collision margin
   closed_loop_robots: [4, 12]
 data:
   task: flocking
