@@ -2,10 +2,11 @@
 #   lemurs fit --config configs/base.yaml --config configs/experiments/time_varying_swapping-self_attention.yaml --seed_everything 0
 # (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
 # measured in closed loop (docs/results.md): the matched head with every robot's own learned
-# spring to its goal and damping (model.own_gains), teams of 8 and 16 robots mixed
-# into every batch, the best checkpoint chosen by the final distance after 10 s at n = 4 and 12.
-# The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
-# adding --data.mixed_robots '[]'.
+# spring to its goal and damping (model.own_gains), trained at n = 4 alone, the best checkpoint
+# chosen by the final distance after 10 s at n = 4 and 12. Unlike the other two tasks, mixing
+# teams of 8 and 16 into every batch does not help here: trained at n = 4 alone the policies end
+# 0.15 / 0.26 / 1.35 m from the goals at n = 4 / 12 / 64 against 0.26 / 0.44 / 2.06 m mixed
+# (3 seeds each, configs/sweeps/closed_loop_tv_recipe.yaml, closed_loop_own_gains.yaml).
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
   val_check_interval: 500
@@ -31,4 +32,4 @@ data:
   window_stride: null
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
-  mixed_robots: [8, 16]
+  mixed_robots: []           # measured: trained at n = 4 alone ends closer at n = 4, 12, 64 here
