@@ -11,14 +11,21 @@ export WANDB_MODE="${WANDB_MODE:-offline}"
 lemurs=.venv/bin/lemurs
 $lemurs sweep configs/sweeps/closed_loop_levers.yaml --sweep-dir sweeps/closed_loop_levers
 $lemurs bench closed-loop --sweep sweeps/closed_loop_levers --json docs/results/closed_loop/levers.json
-$lemurs sweep configs/sweeps/closed_loop_cpu.yaml --sweep-dir sweeps/closed_loop_cpu
-$lemurs bench closed-loop --sweep sweeps/closed_loop_cpu --json docs/results/closed_loop/default-recipe.json
+$lemurs sweep configs/sweeps/closed_loop_own_gains.yaml --sweep-dir sweeps/closed_loop_own_gains
+$lemurs bench closed-loop --sweep sweeps/closed_loop_own_gains --json docs/results/closed_loop/default-recipe.json
+$lemurs sweep configs/sweeps/closed_loop_tv_recipe.yaml --sweep-dir sweeps/closed_loop_tv_recipe
+$lemurs bench closed-loop --sweep sweeps/closed_loop_tv_recipe --json docs/results/closed_loop/time-varying-n4-only.json
 $lemurs sweep configs/sweeps/closed_loop_pairwise.yaml --sweep-dir sweeps/closed_loop_pairwise
 $lemurs bench closed-loop --sweep sweeps/closed_loop_pairwise --json docs/results/closed_loop/pairwise-energy.json
-.venv/bin/python scripts/export_pretrained.py examples/pretrained sweeps/closed_loop_cpu sweeps/closed_loop_pairwise
+# the examples: fixed swapping from the own-gains study, time-varying swapping from its n = 4 recipe
+# (flocking's example, trained without own gains, is kept from the earlier default recipe)
+.venv/bin/python scripts/export_pretrained.py outputs/pretrained-own-gains sweeps/closed_loop_own_gains
+.venv/bin/python scripts/export_pretrained.py outputs/pretrained-tv sweeps/closed_loop_tv_recipe
+cp outputs/pretrained-own-gains/fixed_swapping-self_attention.ckpt outputs/pretrained-tv/time_varying_swapping-self_attention.ckpt examples/pretrained/
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
-$lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability
+$lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-matched --overwrite
+$lemurs bench closed-loop --sweep sweeps/results_scalability --json docs/results/closed_loop/scalability-per-training-size.json
 # the committed artefacts: slim copies of the comparison runs, and the figures and tables
 .venv/bin/python scripts/slim_runs.py sweeps/results_comparison docs/results/comparison
 $lemurs compare docs/results/comparison --out docs/results/comparison
