@@ -143,8 +143,14 @@ def test_quickstart_is_self_attention_on_fixed_swapping_with_four_robots(capsys)
 
 
 @pytest.mark.slow
-def test_quickstart_reaches_a_tenth_of_the_untrained_validation_loss(tmp_path: Path) -> None:
-    """The real quickstart (minutes on 2 CPU cores): run with ``pytest -m slow``."""
+def test_quickstart_ends_near_the_goals_in_closed_loop(tmp_path: Path) -> None:
+    """The real quickstart (minutes on 2 CPU cores): run with ``pytest -m slow``.
+
+    Its best checkpoint is chosen by the closed-loop validation, the mean final distance to the
+    goals after 10 s at n = 4 and 12 (expert: about 0.065 m; measured 0.087 m for seed 0); the
+    window loss at that checkpoint is also well below the untrained one (measured 4.8× lower).
+    """
     summary = fit(["--config", str(CONFIGS / "quickstart.yaml"), "--run_root", str(tmp_path), "--wandb_mode", "disabled"])
-    assert summary["status"] == "completed"
-    assert summary["best_val_loss"] <= summary["untrained_val_loss"] / 10
+    assert summary["status"] == "completed" and summary["best_by"] == "val_final_distance"
+    assert summary["best_score"] <= 0.2
+    assert summary["best_val_loss"] <= summary["untrained_val_loss"] / 3
