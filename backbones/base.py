@@ -80,6 +80,9 @@ class TokenSet:
         key = ("token_edge_index", pattern)
         if key in self._cache:
             return self._cache[key]
+        if torch.compiler.is_compiling():
+            self._cache[key] = fixed_size_token_edge_index(self.mask, pattern)
+            return self._cache[key]
         egos, slots = self.mask.shape
         node = torch.arange(egos * slots, device=self.mask.device).view(egos, slots)
         if pattern == "complete":
@@ -98,6 +101,38 @@ class TokenSet:
         edge_index = torch.stack([source, target])
         self._cache[key] = edge_index
         return edge_index
+
+
+def fixed_size_token_edge_index(mask: Tensor, pattern: str) -> Tensor:
+    """:meth:`TokenSet.token_edge_index` with a number of edges set by the shapes alone, for
+    ``torch.compile`` (no data-dependent sizes).
+
+    Every candidate edge of the pattern is kept; one that touches a padding token ``p`` is
+    turned into the self loop ``(p, p)``. Padding tokens never send to real ones, so every real
+    token aggregates exactly what it does over :meth:`TokenSet.token_edge_index`.
+
+    Shapes:
+        mask: ``[N, S]``; output: ``[2, N·S²]`` (complete) or ``[2, N·(2S − 1)]`` (star)
+    """
+    egos, slots = mask.shape
+    node = torch.arange(egos * slots, device=mask.device).view(egos, slots)
+    if pattern == "complete":
+        source = node[:, :, None].expand(egos, slots, slots)
+        target = node[:, None, :].expand(egos, slots, slots)
+        source_real = mask[:, :, None].expand(egos, slots, slots)
+        padding = torch.where(source_real, target, source)  # the padding end of an invalid pair
+        valid = source_real & mask[:, None, :]
+    elif pattern == "star":
+        centre = node[:, :1].expand(egos, slots - 1)
+        leaves, leaf_real = node[:, 1:], mask[:, 1:]
+        source = torch.cat([node, leaves, centre], dim=1)
+        target = torch.cat([node, centre, leaves], dim=1)
+        valid = torch.cat([torch.ones_like(mask), leaf_real, leaf_real], dim=1)
+        padding = torch.cat([node, leaves, leaves], dim=1)
+    else:
+        raise ValueError(f"unknown token-graph pattern {pattern!r}; valid patterns: complete, star")
+    source, target = torch.where(valid, source, padding), torch.where(valid, target, padding)
+    return torch.stack([source.reshape(-1), target.reshape(-1)])
 
 
 class Backbone(nn.Module):

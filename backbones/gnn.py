@@ -45,7 +45,9 @@ def relative_graph_shift(tokens: TokenSet) -> Tensor:
     # The team adjacency, flat: A[b*n + i, m] = weight of ego (b, i) towards robot m.
     adjacency = tokens.weight.new_zeros(egos * robots)
     row = ego.unsqueeze(1).expand_as(tokens.member)
-    adjacency = adjacency.index_put(((row * robots + tokens.member_robot)[tokens.mask],), tokens.weight[tokens.mask])
+    # padding slots (member: the ego) add zero, so no data-dependent masking (torch.compile)
+    entry = (row * robots + tokens.member_robot).reshape(-1)
+    adjacency = adjacency.index_add(0, entry, (tokens.weight * tokens.mask.to(tokens.weight.dtype)).reshape(-1))
     adjacency = adjacency.view(egos, robots)
     # Robot of each relative slot: (i + k) mod n, as a flat ego index of the same team.
     offsets = torch.arange(robots, device=ego.device)

@@ -129,6 +129,9 @@ class PortHamiltonianPolicy(nn.Module):
             ``k = softplus(κ)``, ``c = softplus(γ)`` (the form of the experts' own terms,
             ``−k_p (p_i − p̄_i) − k_v v_i``), so a robot with no neighbours still goes to its
             goal and rests there. Both are local: deployment needs nothing more.
+        compile: roll out with the compiled vector field (:mod:`lemurs.compiled`: ``∇H`` by
+            ``torch.func.grad``, checked against eager on the first rollout, eager with a
+            warning where it differs). An execution choice, not part of :attr:`config`.
     """
 
     def __init__(
@@ -150,6 +153,7 @@ class PortHamiltonianPolicy(nn.Module):
         energy_context: str = "neighbourhood",
         damping_floor: float = 0.0,
         own_gains: bool = False,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         self.task = task
@@ -185,6 +189,7 @@ class PortHamiltonianPolicy(nn.Module):
             self.own_stiffness_raw = nn.Parameter(torch.tensor(OWN_GAIN_INIT))
             self.own_damping_raw = nn.Parameter(torch.tensor(OWN_GAIN_INIT))
         self.rtol, self.atol = rtol, atol
+        self.compile_enabled = bool(compile)
         j_width = 1 if self.j_form == "gyrator" else R_WIDTH
         common = dict(team_size=task.num_robots, **self.backbone_options)
         self.r_encoder: Backbone = create_backbone(self.backbone_name, in_features=STATE, out_features=R_WIDTH, role="R", **common)
@@ -473,10 +478,18 @@ class PortHamiltonianPolicy(nn.Module):
         times = torch.arange(steps + 1, dtype=state.dtype, device=state.device) * dt
         method = _check_choice("solver", solver or self.solver, SOLVERS)
         options = {"rtol": self.rtol, "atol": self.atol} if method == "dopri5" else {}
-        field = ClosedLoop(self, goal, _check_choice("dynamics", dynamics or self.dynamics, DYNAMICS))
-        if self.adjoint and torch.is_grad_enabled():
-            return odeint_adjoint(field, state, times, method=method, adjoint_params=tuple(self.parameters()), **options)
-        return odeint(field, state, times, method=method, **options)
+        dynamics = _check_choice("dynamics", dynamics or self.dynamics, DYNAMICS)
+
+        def integrate(field: nn.Module) -> Tensor:
+            if self.adjoint and torch.is_grad_enabled():
+                return odeint_adjoint(field, state, times, method=method, adjoint_params=tuple(self.parameters()), **options)
+            return odeint(field, state, times, method=method, **options)
+
+        if self.compile_enabled:
+            from lemurs import compiled
+
+            return compiled.rollout(self, goal, dynamics, integrate)
+        return integrate(ClosedLoop(self, goal, dynamics))
 
     def dense_operators(self, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
         """Full ``J`` and ``R``, ``[B, 4n, 4n]`` each, for checks on small teams.
@@ -530,7 +543,7 @@ def create_policy(
     ``task`` is a registered task name (built with ``robots``, ``variant`` and
     ``task_options``) or a :class:`~lemurs.tasks.Task`; other keyword arguments go to
     :class:`PortHamiltonianPolicy` (``backbone_options``, ``structure``, ``anchor``,
-    ``j_form``, ``hops``, ``dynamics``, ``solver``, ``adjoint``, ``norm_offset``).
+    ``j_form``, ``hops``, ``dynamics``, ``solver``, ``adjoint``, ``norm_offset``, ``compile``).
     """
     if isinstance(task, dict):
         task_options = {**task, **(task_options or {})}

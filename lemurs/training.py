@@ -82,6 +82,7 @@ from lemurs.files import atomic_write_text
 from lemurs.fit_help import LemursArgumentParser, explain_parse_error, parser_options
 from lemurs.resume import RunAlreadyFinished, existing_runs, keep_recorded, refuse_finished_run
 from lemurs.head import PortHamiltonianPolicy, create_policy
+from lemurs.compiled import check_training_loss
 from lemurs.losses import LOSSES, window_loss
 from lemurs.metrics import finite_or_none
 from lemurs.loggers import (
@@ -187,6 +188,9 @@ class LemursModule(pl.LightningModule):
         damping_floor: matched only, a constant added to every robot's own velocity damping.
         own_gains: matched only, every robot's own learned spring to its goal and damping
             (two scalars shared by all robots, :class:`~lemurs.head.PortHamiltonianPolicy`).
+        compile: roll out with the compiled head (:mod:`lemurs.compiled`); the first training
+            batch checks the loss and parameter gradients against eager (eager, with a
+            warning, where they differ). Off by default: a cold compile costs about a minute.
         j_form: ``"gyrator"`` or ``"general"``; ``None`` takes the backbone's default.
         hops: ``k`` of the k-hop neighbourhoods.
         dynamics: ``"robots"`` (``ṗ = v, v̇ = u``) or ``"desired"`` (``ẋ = (J − R)∇H``).
@@ -233,6 +237,7 @@ class LemursModule(pl.LightningModule):
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
         damping_floor: float = 0.0,
         own_gains: bool = False,
+        compile: bool = False,
         j_form: Optional[Literal["gyrator", "general"]] = None,
         hops: PositiveInt = 1,
         dynamics: Literal["robots", "desired"] = "robots",
@@ -267,6 +272,7 @@ class LemursModule(pl.LightningModule):
             energy_context=energy_context,
             damping_floor=damping_floor,
             own_gains=own_gains,
+            compile=compile,
             j_form=j_form,
             hops=int(hops),
             dynamics=dynamics,
@@ -367,6 +373,8 @@ class LemursModule(pl.LightningModule):
             self.relabelling.refresh(self.policy)
 
     def training_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
+        if self.policy.compile_enabled:  # once: the compiled loss and gradients against eager
+            check_training_loss(self.policy, lambda: self.loss_function(self.policy, batch["trajectory"], batch["goal"])[0])
         loss, prediction = self.compute_loss(batch, training=True)
         self._check_finite(loss, prediction, "training")
         self.log("train_loss", loss, on_step=True, on_epoch=False, prog_bar=True, batch_size=self.batch_size_of(batch))

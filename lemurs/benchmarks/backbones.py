@@ -8,6 +8,12 @@ subprocess so that peak RSS figures do not mix (``--in-process`` runs them all h
 Reference: the authors' released code needs 64–79 ms (MLP), 67–75 ms (GNN) and 86–92 ms
 (GNNSA) per step at batch 100, n = 4; the target is at least 5× faster for each. ``--profile``
 prints where the time of the steps goes (``torch.profiler``, operators by self CPU time).
+
+``--compile`` times the compiled head (``create_policy(..., compile=True)``) beside eager, steps
+interleaved in the same process (so a shared machine slows both alike): rows per backbone,
+head structure (``--structures``), team size (``--robots``) and batch (``--batch``) with
+``speedup`` over eager and, where the release has a figure, over the release; the compile
+(with the check against eager) is timed separately as ``compile_s``.
 """
 
 from __future__ import annotations
@@ -25,8 +31,10 @@ TARGET_SPEEDUP = 5.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backbones", nargs="+", default=None, help="backbones to time (default every registered one)")
-    parser.add_argument("--batch", type=int, default=100, help="windows per step (default 100)")
-    parser.add_argument("--robots", type=int, default=4, help="team size n (default 4)")
+    parser.add_argument("--batch", type=int, nargs="+", default=[100], help="windows per step (default 100)")
+    parser.add_argument("--robots", type=int, nargs="+", default=[4], help="team sizes n (default 4)")
+    parser.add_argument("--structures", nargs="+", default=["matched"], help="head structures (default matched)")
+    parser.add_argument("--compile", action="store_true", help="also time the compiled head, interleaved with eager")
     parser.add_argument("--window", type=int, default=5, help="samples per window, start included (default 5)")
     parser.add_argument("--task", default="fixed_swapping", help="task the windows come from (default fixed_swapping)")
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps before timing (default 2)")
@@ -34,12 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--in-process", action="store_true", help="run every backbone in this process (peak RSS then accumulates)")
 
 
-def build_policy(backbone: str, task: str, robots: int):
+def build_policy(backbone: str, task: str, robots: int, structure: str = "matched", compile: bool = False):
     """The policy ``lemurs fit`` would train, with the roles that share weights tied."""
     from lemurs.backbones import backbone_class
     from lemurs.head import create_policy
 
-    policy = create_policy(backbone, task, robots=robots)
+    policy = create_policy(backbone, task, robots=robots, structure=structure, compile=compile)
     tie = getattr(backbone_class(backbone), "tie_roles", None)
     if tie is not None:  # idempotent: a no-op where the head ties the roles itself
         tie(policy.r_encoder, policy.j_encoder, policy.h_encoder)
@@ -95,15 +103,7 @@ def measure_backbone(
         "rss_before_mb": rss_before,
         "peak_rss_mb": peak_rss_mb(),
     }
-    reference = REFERENCE_MS.get(policy.backbone_name)
-    if reference is not None and (batch, robots, window) == (100, 4, 5):
-        target_ms = reference[0] / TARGET_SPEEDUP
-        row.update(
-            reference_ms=f"{reference[0]:g}-{reference[1]:g}",
-            target_ms=target_ms,
-            speedup=reference[0] / row["ms"],
-            meets_target="yes" if row["ms"] <= target_ms else "NO",
-        )
+    row.update(reference_columns(policy.backbone_name, batch, robots, window, row["ms"]))
     row["threads"] = torch.get_num_threads()
     if profile:
         from torch.profiler import ProfilerActivity
@@ -118,6 +118,54 @@ def measure_backbone(
 
 
 
+def reference_columns(backbone: str, batch: int, robots: int, window: int, ms: float) -> dict[str, Any]:
+    """The release's figure, the target and the speed-up over the release (batch 100, n = 4, 5 samples)."""
+    reference = REFERENCE_MS.get(backbone)
+    if reference is None or (batch, robots, window) != (100, 4, 5):
+        return {}
+    target_ms = reference[0] / TARGET_SPEEDUP
+    return {
+        "reference_ms": f"{reference[0]:g}-{reference[1]:g}",
+        "target_ms": target_ms,
+        "speedup_vs_release": reference[0] / ms,
+        "meets_target": "yes" if ms <= target_ms else "NO",
+    }
+
+
+def measure_compiled(
+    backbone: str, task: str, robots: int, batches: list[int], window: int, structure: str, threads: int, repeats: int, warmup: int
+) -> list[dict[str, Any]]:
+    """Eager and compiled training steps of ``backbone``, interleaved, for each batch size."""
+    import torch
+
+    from lemurs.bench import peak_rss_mb
+    from lemurs.benchmarks.step_timing import compiled_fell_back, eager_and_compiled, interleaved_times, training_step
+
+    torch.set_num_threads(threads)
+    policies = eager_and_compiled(lambda compile: build_policy(backbone, task, robots, structure, compile))
+    rows = []
+    for batch in batches:
+        start, goal = policies["eager"].task.sample_initial(batch, torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            target = policies["eager"].task.simulate_expert(start, goal, window - 1)
+        steps = {mode: training_step(policy, start, goal, target) for mode, policy in policies.items()}
+        times = interleaved_times(steps, repeats, warmup)
+        for mode, policy in policies.items():
+            row: dict[str, Any] = {
+                "backbone": policy.backbone_name, "structure": structure, "mode": mode, "batch": batch,
+                "robots": robots, "window": window, "ms": times[mode]["ms"], "min_ms": times[mode]["min_ms"],
+                "cpu_ms": times[mode]["cpu_ms"],
+            }  # fmt: skip
+            if mode == "compiled":
+                row["speedup"] = times["eager"]["ms"] / times["compiled"]["ms"]
+                row["compile_s"] = times["compiled"]["first_s"]
+                row["fallback"] = compiled_fell_back(policy) or "no"
+            row.update(reference_columns(policy.backbone_name, batch, robots, window, times[mode]["ms"]))
+            row.update(peak_rss_mb=peak_rss_mb(), threads=torch.get_num_threads())
+            rows.append(row)
+    return rows
+
+
 def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.backbones import BACKBONES
     from lemurs.tasks import TASKS
@@ -125,8 +173,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     names = [BACKBONES.resolve(name) for name in (args.backbones or BACKBONES.names())]
     task = TASKS.resolve(args.task)
     for option, value, least in (
-        ("--batch", args.batch, 1),
-        ("--robots", args.robots, 1),
+        ("--batch", min(args.batch), 1),
+        ("--robots", min(args.robots), 1),
         ("--window", args.window, 2),
         ("--repeats", args.repeats, 1),
         ("--warmup", args.warmup, 0),
@@ -135,8 +183,15 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             raise SystemExit(f"lemurs bench backbones: {option} must be at least {least}, got {value}")
     rows = []
     for name in names:
-        arguments = (name, task, args.robots, args.batch, args.window, args.threads, args.repeats, args.warmup, args.profile)
-        rows.append(run_case(measure_backbone, arguments, f"backbone {name!r}", args.in_process))
+        for robots in args.robots:
+            if args.compile:
+                for structure in args.structures:
+                    arguments = (name, task, robots, args.batch, args.window, structure, args.threads, args.repeats, args.warmup)
+                    rows += run_case(measure_compiled, arguments, f"backbone {name!r} {structure} n={robots}", args.in_process)
+                continue
+            for batch in args.batch:
+                arguments = (name, task, robots, batch, args.window, args.threads, args.repeats, args.warmup, args.profile)
+                rows.append(run_case(measure_backbone, arguments, f"backbone {name!r} n={robots} batch={batch}", args.in_process))
     for row in rows:
         profile = row.pop("profile", None)
         if profile:

@@ -2,7 +2,10 @@
 
 Exactly what :meth:`lemurs.training.LemursModule.training_step` computes, timed on batches of
 expert windows (default: 100 and 200 windows of 5 samples, n = 4, self-attention, fixed
-swapping). ``--lightning`` adds rows timed inside a Lightning ``Trainer`` (the per-step cost
+swapping). ``--compile`` times the compiled head (``model.compile: true``) beside eager in the
+same process, steps interleaved, with ``speedup`` (eager ms / compiled ms) and the compile
+time (``compile_s``: the first step, with the check against eager) reported separately;
+``--structures`` and ``--robots`` take several values. ``--lightning`` adds rows timed inside a Lightning ``Trainer`` (the per-step cost
 ``lemurs fit`` really pays: loop hooks, logging, the divergence checks). Each case runs in a
 fresh ``spawn`` subprocess so that the peak RSS figures do not mix. Reference: the paper's
 released code takes about 64–92 ms per step at batch 100 for the baselines.
@@ -22,8 +25,11 @@ from lemurs.bench import run_case
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch", type=int, nargs="+", default=[100, 200], help="windows per batch (default 100 200)")
     parser.add_argument("--window", type=int, default=5, help="samples per window (default 5)")
-    parser.add_argument("--robots", type=int, default=4, help="team size (default 4)")
+    parser.add_argument("--robots", type=int, nargs="+", default=[4], help="team sizes (default 4)")
     parser.add_argument("--backbones", nargs="+", default=["self_attention"], help="backbones (default self_attention)")
+    parser.add_argument("--structures", nargs="+", default=["matched"], help="head structures (default matched)")
+    parser.add_argument("--compile", action="store_true", help="also time the compiled head, interleaved with eager")
+    parser.add_argument("--warmup", type=int, default=2, help="untimed steps before timing (default 2)")
     parser.add_argument("--task", default="fixed_swapping", help="task (default fixed_swapping)")
     parser.add_argument("--solver", default="euler", help="ODE solver (default euler)")
     parser.add_argument("--lightning", action="store_true", help="also time the step inside a Lightning Trainer")
@@ -50,13 +56,58 @@ def expert_windows(task_name: str, robots: int, batch: int, window: int, seed: i
     return {"trajectory": windows.contiguous(), "goal": goal}
 
 
-def _module(backbone: str, task: str, robots: int, solver: str) -> Any:
+def _module(backbone: str, task: str, robots: int, solver: str, structure: str = "matched", compile: bool = False) -> Any:
     import torch
 
     from lemurs.training import LemursModule
 
     torch.manual_seed(0)
-    return LemursModule(backbone=backbone, task=task, robots=robots, solver=solver)
+    return LemursModule(backbone=backbone, task=task, robots=robots, solver=solver, structure=structure, compile=compile)
+
+
+def measure_pair(
+    backbone: str, task: str, robots: int, batches: list[int], window: int, solver: str, structure: str,
+    threads: int, repeats: int, warmup: int,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Eager and compiled ``compute_loss`` + ``backward`` + ``Adam.step``, interleaved in this
+    process, for each batch size (one compiled graph serves them all: dynamic shapes)."""
+    import torch
+
+    from lemurs.bench import current_rss_mb, peak_rss_mb
+    from lemurs.benchmarks.step_timing import compiled_fell_back, interleaved_times
+
+    torch.set_num_threads(threads)
+    modules = {mode: _module(backbone, task, robots, solver, structure, mode == "compiled") for mode in ("eager", "compiled")}
+    modules["compiled"].load_state_dict(modules["eager"].state_dict())
+    rows = []
+    for batch in batches:
+        windows = expert_windows(task, robots, batch, window)
+        rss_before = current_rss_mb()
+
+        def step_of(module: Any):
+            optimizer = module.configure_optimizers()
+
+            def step() -> None:
+                loss, _ = module.compute_loss(windows)
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                optimizer.step()
+
+            return step
+
+        times = interleaved_times({mode: step_of(module) for mode, module in modules.items()}, repeats, warmup)
+        for mode, module in modules.items():
+            median = times[mode]["ms"] / 1000.0
+            row = _row(mode, backbone, task, robots, batch, window, solver, median, [times[mode]["min_ms"] / 1000.0],
+                       rss_before, peak_rss_mb(), module)  # fmt: skip
+            row["structure"] = structure
+            row["cpu_ms"] = times[mode]["cpu_ms"]
+            if mode == "compiled":
+                row["speedup"] = times["eager"]["ms"] / times["compiled"]["ms"]
+                row["compile_s"] = times["compiled"]["first_s"]
+                row["fallback"] = compiled_fell_back(module.policy) or "no"
+            rows.append(row)
+    return rows
 
 
 def measure_eager(
@@ -166,12 +217,19 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     from lemurs.tasks import TASKS
 
     task = TASKS.resolve(args.task)
-    modes = ["eager", "lightning"] if args.lightning else ["eager"]
+    modes = ([] if args.compile else ["eager"]) + (["lightning"] if args.lightning else [])  # --compile times eager itself
     rows = []
     for backbone in [BACKBONES.resolve(name) for name in args.backbones]:
-        for batch in args.batch:
-            for mode in modes:
-                arguments = (backbone, task, args.robots, batch, args.window, args.solver, args.threads, args.repeats)
-                label = f"train-step {backbone} batch={batch} ({mode})"
-                rows.append(run_case(MEASURES[mode], arguments, label, args.in_process))
+        for robots in args.robots:
+            if args.compile:
+                for structure in args.structures:
+                    arguments = (backbone, task, robots, args.batch, args.window, args.solver, structure,
+                                 args.threads, args.repeats, args.warmup)  # fmt: skip
+                    label = f"train-step {backbone} {structure} n={robots} (eager and compiled)"
+                    rows += run_case(measure_pair, arguments, label, args.in_process)
+            for batch in args.batch:
+                for mode in modes:
+                    arguments = (backbone, task, robots, batch, args.window, args.solver, args.threads, args.repeats)
+                    label = f"train-step {backbone} batch={batch} ({mode})"
+                    rows.append(run_case(MEASURES[mode], arguments, label, args.in_process))
     return rows

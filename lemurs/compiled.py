@@ -1,0 +1,275 @@
+"""The compiled closed loop: ``torch.compile`` of the head's vector field, checked against eager.
+
+``create_policy(..., compile=True)`` (``model.compile: true``) makes every rollout of the policy
+integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). Under compile
+``∇H = ∂(Σ_i H^(i))/∂x`` comes from :func:`torch.func.grad` (``torch.compile`` refuses
+``autograd.grad(create_graph=True)``); the rest is the head's own code
+(:meth:`~lemurs.head.PortHamiltonianPolicy.tokens_of_members`, ``hamiltonian``, the R and J
+operators), traced whole (``fullgraph=True``) with dynamic shapes, so one compile serves every
+batch size, team size and neighbourhood size: time-varying graphs are rebuilt eagerly at every
+evaluation (as in eager) and their padded neighbourhoods handed to the compiled function.
+
+Each policy checks the compiled path once per grad mode, on its first rollout (or on the first
+training batch, :func:`check_training_loss`): the loss — or the rollout — and the parameter
+gradients must match eager to a relative :data:`RELATIVE_TOLERANCE`; otherwise, or if the
+compile fails, the policy runs eager from then on, with a one-line :class:`CompileFallbackWarning`.
+Adjoint training and the adaptive ``dopri5`` solver use the compiled field too (torchdiffeq
+drives it). Inductor's on-disk cache (:data:`CACHE_ENVIRONMENT`, default
+``~/.cache/lemurs/inductor``) makes a rerun in a fresh process pay seconds instead of the cold
+compile (about a minute per graph on 2 CPU cores).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+import weakref
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable, Iterator
+
+import torch
+from torch import Tensor, nn
+
+from lemurs.backbones.base import TokenSet
+from lemurs.neighbourhood import live_edge_weights
+
+if TYPE_CHECKING:  # pragma: no cover
+    from lemurs.head import PortHamiltonianPolicy
+
+STATE = 4
+VELOCITY = 2
+#: Largest relative difference between compiled and eager losses (or rollouts) and parameter
+#: gradients that the start-up check accepts.
+RELATIVE_TOLERANCE = 1e-4
+#: Inductor's cache folder (``TORCHINDUCTOR_CACHE_DIR``), set here unless already set.
+CACHE_ENVIRONMENT = "TORCHINDUCTOR_CACHE_DIR"
+#: ``dynamic`` of ``torch.compile``: one graph for every batch, team and neighbourhood size.
+DYNAMIC_SHAPES: bool | None = True
+DEFAULT_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "lemurs", "inductor")
+
+
+class CompileFallbackWarning(UserWarning):
+    """The compiled head failed or disagreed with eager; the policy runs eager."""
+
+
+@dataclass
+class CompiledState:
+    """What one policy's compiled path knows: its compiled fields, the grad modes already
+    checked against eager, and why it fell back (``None`` while it has not)."""
+
+    fields: dict[str, Callable[..., Tensor]] = field(default_factory=dict)
+    checked: set[bool] = field(default_factory=set)
+    fallback: str | None = None
+    forced: str | None = None  # "eager" or "compiled" while a check runs one of them
+
+
+_STATES: "weakref.WeakKeyDictionary[nn.Module, CompiledState]" = weakref.WeakKeyDictionary()
+
+
+def compiled_state(policy: "PortHamiltonianPolicy") -> CompiledState:
+    """The policy's :class:`CompiledState` (kept beside the policy, so it pickles and copies as before)."""
+    if policy not in _STATES:
+        _STATES[policy] = CompiledState()
+    return _STATES[policy]
+
+
+def use_inductor_cache() -> str:
+    """Point Inductor's on-disk cache at ``~/.cache/lemurs/inductor`` unless
+    ``TORCHINDUCTOR_CACHE_DIR`` is set; returns the folder."""
+    return os.environ.setdefault(CACHE_ENVIRONMENT, DEFAULT_CACHE)
+
+
+# ---------------------------------------------------------------------------------------
+# The right-hand side, written for torch.compile
+# ---------------------------------------------------------------------------------------
+
+
+def closed_loop_field(
+    policy: "PortHamiltonianPolicy", dynamics: str, state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor
+) -> Tensor:
+    """``dx/dt`` as :meth:`~lemurs.head.PortHamiltonianPolicy.vector_field`, on given neighbourhoods.
+
+    ``∇H = ∇_x Σ_i H^(i)(x)`` by :func:`torch.func.grad` (composes with the outer autograd, so
+    parameter gradients flow through it as through ``create_graph=True``), then
+    ``(J − R)∇H`` with the R and J encodings of the same tokens.
+
+    Shapes:
+        state, goal: ``[B, n, 4]``; member, mask, weight: ``[B·n, S]``; output ``[B, n, 4]``
+    """
+    batch, robots = state.shape[0], state.shape[1]
+    task = policy.task_for(robots)
+    live = task.time_varying and policy.hops == 1
+    member_goal = goal.reshape(-1, STATE)[member]
+
+    def total_energy(x: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
+        member_state = x.reshape(-1, STATE)[member]
+        edge_weight = live_edge_weights(task, member_state, mask, weight) if live else weight
+        rj, energy = policy.tokens_of_members(member_state, member_goal, mask, member, edge_weight, batch, robots)
+        return policy.hamiltonian(energy).sum(), (rj.features, edge_weight)
+
+    gradient, (features, edge_weight) = torch.func.grad(total_energy, has_aux=True)(state)
+    tokens = TokenSet(features, mask, member, edge_weight, batch, robots)
+    flat_gradient = gradient.reshape(-1, STATE)
+    interconnection = policy.apply_interconnection(policy.j_encoder(tokens), tokens, flat_gradient)
+    flow = (interconnection - policy.apply_dissipation(policy.r_encoder(tokens), tokens, flat_gradient)).view_as(state)
+    if dynamics == "desired":
+        return flow
+    return torch.cat([state[..., VELOCITY:], flow[..., VELOCITY:]], dim=-1)
+
+
+def compiled_field(policy: "PortHamiltonianPolicy", dynamics: str) -> Callable[..., Tensor]:
+    """``torch.compile(fullgraph=True, dynamic=True)`` of :func:`closed_loop_field` for this
+    policy and dynamics (built once, kept in its :class:`CompiledState`)."""
+    fields = compiled_state(policy).fields
+    if dynamics not in fields:
+        use_inductor_cache()
+
+        def field_of(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor) -> Tensor:
+            return closed_loop_field(policy, dynamics, state, goal, member, mask, weight)
+
+        fields[dynamics] = torch.compile(field_of, fullgraph=True, dynamic=DYNAMIC_SHAPES)
+    return fields[dynamics]
+
+
+class CompiledClosedLoop(nn.Module):
+    """``f(t, x)`` for torchdiffeq: eager neighbourhoods (the graph of the current positions),
+    then the compiled field (a module, for the adjoint)."""
+
+    def __init__(self, policy: "PortHamiltonianPolicy", goal: Tensor, dynamics: str) -> None:
+        super().__init__()
+        self.policy = policy
+        self.goal = goal
+        self.dynamics = dynamics
+        self.field = compiled_field(policy, dynamics)
+
+    def forward(self, time: Tensor, state: Tensor) -> Tensor:
+        member, mask, weight = self.policy.neighbourhoods(state)
+        if torch.is_grad_enabled() and not state.requires_grad:
+            # the start of a training rollout: the same graph as every later step (one compile)
+            state = state.detach().requires_grad_(True)
+        return self.field(state, self.goal, member, mask, weight)
+
+
+# ---------------------------------------------------------------------------------------
+# Rollouts, the check against eager and the fallback
+# ---------------------------------------------------------------------------------------
+
+
+@contextmanager
+def forced(policy: "PortHamiltonianPolicy", path: str) -> Iterator[None]:
+    """Run the policy's rollouts ``"eager"`` or ``"compiled"`` (unchecked) inside the block."""
+    state = compiled_state(policy)
+    previous, state.forced = state.forced, path
+    try:
+        yield
+    finally:
+        state.forced = previous
+
+
+def fall_back(policy: "PortHamiltonianPolicy", reason: str) -> None:
+    """Switch the policy to eager for good, with a one-line warning."""
+    state = compiled_state(policy)
+    state.fallback = reason
+    warnings.warn(f"lemurs: compiled head {reason}; running eager", CompileFallbackWarning, stacklevel=3)
+
+
+def relative_difference(value: Tensor, reference: Tensor) -> float:
+    """``‖value − reference‖ / ‖reference‖`` (the difference itself where the reference is 0)."""
+    difference = float((value.detach() - reference.detach()).norm())
+    scale = float(reference.detach().norm())
+    return difference / scale if scale > 0 else difference
+
+
+def _loss_and_gradients(policy: nn.Module, loss_of: Callable[[], Tensor]) -> tuple[Tensor, list[Tensor]]:
+    parameters = [p for p in policy.parameters() if p.requires_grad]
+    loss = loss_of()
+    gradients = torch.autograd.grad(loss, parameters, allow_unused=True)
+    return loss.detach(), [torch.zeros_like(p) if g is None else g for p, g in zip(parameters, gradients)]
+
+
+def compare_with_eager(policy: "PortHamiltonianPolicy", loss_of: Callable[[], Tensor]) -> str | None:
+    """Evaluate ``loss_of()`` and its parameter gradients eager and compiled; ``None`` where
+    they agree to :data:`RELATIVE_TOLERANCE`, else what differs. Leaves ``.grad`` untouched.
+
+    Under ``torch.no_grad`` only the values are compared.
+    """
+    with forced(policy, "eager"):
+        if torch.is_grad_enabled():
+            eager_loss, eager_gradients = _loss_and_gradients(policy, loss_of)
+        else:
+            eager_loss, eager_gradients = loss_of(), []
+    with forced(policy, "compiled"):
+        if torch.is_grad_enabled():
+            loss, gradients = _loss_and_gradients(policy, loss_of)
+        else:
+            loss, gradients = loss_of(), []
+    if not bool(torch.isfinite(eager_loss).all()):
+        return None  # nothing to compare against; the training's own checks report divergence
+    loss_error = relative_difference(loss, eager_loss)
+    if not loss_error <= RELATIVE_TOLERANCE:
+        return f"differs from eager (relative {loss_error:.1e} in the loss)"
+    total = torch.cat([g.reshape(-1) for g in eager_gradients]) if eager_gradients else None
+    for name_gradient, reference in zip(gradients, eager_gradients):
+        floor = 1e-6 * float(total.norm())  # a parameter whose gradient is ~0 compares absolutely
+        error = float((name_gradient - reference).norm()) / max(float(reference.norm()), floor, 1e-30)
+        if not error <= RELATIVE_TOLERANCE:
+            return f"differs from eager (relative {error:.1e} in a parameter gradient)"
+    return None
+
+
+def check(policy: "PortHamiltonianPolicy", loss_of: Callable[[], Tensor]) -> bool:
+    """Check the compiled path on ``loss_of`` once for the current grad mode; ``True`` while
+    the policy runs compiled. A compile error or a mismatch falls back to eager."""
+    state = compiled_state(policy)
+    grad_mode = torch.is_grad_enabled()
+    if state.fallback is not None or grad_mode in state.checked:
+        return state.fallback is None
+    try:
+        problem = compare_with_eager(policy, loss_of)
+    except Exception as error:  # noqa: BLE001 - any compile or runtime failure means eager
+        problem = f"failed to compile ({type(error).__name__}: {str(error).splitlines()[0] if str(error) else ''})"
+    if problem is not None:
+        fall_back(policy, problem)
+        return False
+    state.checked.add(grad_mode)
+    return True
+
+
+def check_training_loss(policy: "PortHamiltonianPolicy", loss_of: Callable[[], Tensor]) -> bool:
+    """The start-up check of training: ``loss_of()`` (the loss of one batch) and its parameter
+    gradients, compiled against eager (once; later calls return at once)."""
+    with torch.enable_grad():
+        return check(policy, loss_of)
+
+
+def rollout(
+    policy: "PortHamiltonianPolicy", goal: Tensor, dynamics: str, integrate: Callable[[nn.Module], Tensor]
+) -> Tensor:
+    """A rollout of a ``compile=True`` policy: ``integrate(field)`` with the compiled field once
+    it is checked, else with the eager :class:`~lemurs.head.ClosedLoop`. The first rollout per
+    grad mode checks on itself: with gradients, the mean square of the rollout and its
+    parameter gradients; without, the rollout."""
+    from lemurs.head import ClosedLoop
+
+    state = compiled_state(policy)
+
+    def integrate_current() -> Tensor:
+        if state.forced == "eager" or state.fallback is not None:
+            return integrate(ClosedLoop(policy, goal, dynamics))
+        return integrate(CompiledClosedLoop(policy, goal, dynamics))
+
+    if state.forced is None and not check(policy, lambda: _checked_value(integrate_current())):
+        return integrate_current()
+    try:
+        return integrate_current()
+    except Exception as error:  # noqa: BLE001 - e.g. a recompile that fails on new shapes
+        if state.forced is not None:
+            raise
+        fall_back(policy, f"failed ({type(error).__name__})")
+        return integrate_current()
+
+
+def _checked_value(trajectory: Tensor) -> Tensor:
+    """What the start-up check of a rollout compares: its mean square with gradients, else itself."""
+    return trajectory.pow(2).mean() if torch.is_grad_enabled() else trajectory

@@ -1,0 +1,182 @@
+"""The compiled head (``lemurs.compiled``) against eager, the independent reference.
+
+Cold compiles take about a minute each on 2 CPU cores, so the default suite compiles one small
+case; the matrix over every registered backbone, both head structures and the head's options
+is marked ``slow`` (``pytest -m slow tests/test_compiled.py``). The functional field itself
+(``torch.func.grad`` for ∇H) and the fixed-size token graphs are checked eager for every
+backbone, at no compile cost.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+import torch
+
+from lemurs import compiled
+from lemurs.backbones import list_backbones
+from lemurs.backbones.base import TokenSet
+from lemurs.head import STRUCTURES, create_policy
+
+ROBOTS = 4
+BATCH = 3
+WINDOW_STEPS = 3
+
+
+def _pair(backbone: str, structure: str = "matched", task: str = "fixed_swapping", **options):
+    """A compiled policy and an eager one with the same weights (float64)."""
+    torch.manual_seed(0)
+    eager = create_policy(backbone, task, robots=ROBOTS, structure=structure, **options).double()
+    fast = create_policy(backbone, task, robots=ROBOTS, structure=structure, compile=True, **options).double()
+    fast.load_state_dict(eager.state_dict())
+    state, goal = eager.task.sample_initial(BATCH, torch.Generator().manual_seed(1))
+    return eager, fast, state.double(), goal.double()
+
+
+def _loss_and_gradients(policy, state, goal):
+    trajectory = policy.rollout(state, goal, WINDOW_STEPS)
+    loss = trajectory[1:].pow(2).sum((-1, -2)).mean()
+    parameters = list(policy.parameters())
+    gradients = torch.autograd.grad(loss, parameters, allow_unused=True)
+    return loss, [torch.zeros_like(p) if g is None else g for p, g in zip(parameters, gradients)]
+
+
+def assert_compiled_matches_eager(backbone: str, structure: str = "matched", task: str = "fixed_swapping", **options):
+    eager, fast, state, goal = _pair(backbone, structure, task, **options)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", compiled.CompileFallbackWarning)
+        fast_loss, fast_gradients = _loss_and_gradients(fast, state, goal)
+    assert compiled.compiled_state(fast).checked == {True} and compiled.compiled_state(fast).fallback is None
+    eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal)
+    torch.testing.assert_close(fast_loss, eager_loss, rtol=1e-9, atol=0)
+    for fast_gradient, eager_gradient in zip(fast_gradients, eager_gradients):
+        torch.testing.assert_close(fast_gradient, eager_gradient, rtol=1e-8, atol=1e-12)
+    with torch.no_grad():  # no-grad rollouts (validation, evaluation) run compiled too
+        torch.testing.assert_close(fast.rollout(state, goal, WINDOW_STEPS), eager.rollout(state, goal, WINDOW_STEPS))
+    assert compiled.compiled_state(fast).checked == {True, False}
+
+
+# -- no compile: the functional field and the fixed-size token graphs, every backbone -----------
+
+
+@pytest.mark.parametrize("structure", STRUCTURES)
+@pytest.mark.parametrize("backbone", list_backbones())
+def test_functional_field_matches_vector_field(backbone: str, structure: str) -> None:
+    """``closed_loop_field`` (∇H by torch.func.grad) equals ``vector_field`` and its gradients, eager."""
+    eager, _, state, goal = _pair(backbone, structure, "time_varying_swapping")
+    state = state.requires_grad_(True)
+    member, mask, weight = eager.neighbourhoods(state)
+    field = compiled.closed_loop_field(eager, "robots", state, goal, member, mask, weight)
+    reference = eager.vector_field(state, goal)
+    torch.testing.assert_close(field, reference, rtol=1e-10, atol=1e-12)
+    probe = torch.randn_like(reference)
+    parameters = [state, *eager.parameters()]
+    ours = torch.autograd.grad((field * probe).sum(), parameters, allow_unused=True)
+    theirs = torch.autograd.grad((reference * probe).sum(), parameters, allow_unused=True)
+    for mine, expected in zip(ours, theirs):
+        if expected is None:
+            assert mine is None or not mine.any()
+        else:
+            torch.testing.assert_close(mine, expected, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("pattern", ["complete", "star"])
+def test_fixed_size_token_graph_aggregates_as_the_masked_one(pattern: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compile-friendly token graph gives every real token the encodings of the masked one."""
+    from lemurs.backbones import create_backbone
+
+    torch.manual_seed(0)
+    mask = torch.tensor([[True, True, False, False], [True, True, True, True], [True, False, False, False]])
+    features = torch.randn(3, 4, 4, dtype=torch.float64) * mask.unsqueeze(-1)
+    member = torch.arange(3).unsqueeze(1).expand(3, 4)
+    for name in ("graph_transformer", "message_passing"):
+        encoder = create_backbone(name, in_features=4, out_features=5, pattern=pattern).double()
+        reference = encoder(TokenSet(features, mask, member, mask.double(), 1, 3))
+        monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+        fixed = encoder(TokenSet(features, mask, member, mask.double(), 1, 3))
+        monkeypatch.undo()
+        torch.testing.assert_close(fixed[mask], reference[mask], rtol=1e-12, atol=1e-12)
+
+
+def test_forced_mismatch_falls_back_to_eager_with_a_warning(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A compiled field that disagrees with eager is caught on the first rollout: one-line
+    warning, the eager rollout returned, eager from then on."""
+    eager, fast, state, goal = _pair("self_attention")
+
+    def wrong_field(policy, dynamics):
+        return lambda *inputs: 1.01 * compiled.closed_loop_field(policy, dynamics, *inputs)
+
+    monkeypatch.setattr(compiled, "compiled_field", wrong_field)
+    with pytest.warns(compiled.CompileFallbackWarning, match="differs from eager") as caught:
+        trajectory = fast.rollout(state, goal, WINDOW_STEPS)
+    assert len(caught) == 1 and "\n" not in str(caught[0].message)
+    assert compiled.compiled_state(fast).fallback is not None
+    torch.testing.assert_close(trajectory, eager.rollout(state, goal, WINDOW_STEPS))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        torch.testing.assert_close(fast.rollout(state, goal, WINDOW_STEPS), eager.rollout(state, goal, WINDOW_STEPS))
+
+
+def test_compile_error_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+    eager, fast, state, goal = _pair("self_attention")
+
+    def broken_field(policy, dynamics):
+        def field(*inputs):
+            raise RuntimeError("backend exploded\nsecond line")
+
+        return field
+
+    monkeypatch.setattr(compiled, "compiled_field", broken_field)
+    with pytest.warns(compiled.CompileFallbackWarning, match="failed to compile .RuntimeError: backend exploded.") as caught:
+        with torch.no_grad():
+            trajectory = fast.rollout(state, goal, WINDOW_STEPS)
+    assert "\n" not in str(caught[0].message)
+    with torch.no_grad():
+        torch.testing.assert_close(trajectory, eager.rollout(state, goal, WINDOW_STEPS))
+
+
+def test_training_check_uses_the_loss_and_leaves_gradients_alone(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``check_training_loss`` compares the given loss; ``.grad`` stays as it was."""
+    monkeypatch.setattr(compiled, "compiled_field", lambda policy, dynamics: lambda *inputs: compiled.closed_loop_field(policy, dynamics, *inputs))
+    _, fast, state, goal = _pair("mlp", "paper")
+    losses = []
+
+    def loss_of():
+        losses.append(fast.rollout(state, goal, WINDOW_STEPS).pow(2).mean())
+        return losses[-1]
+
+    assert compiled.check_training_loss(fast, loss_of)
+    assert len(losses) == 2 and all(p.grad is None for p in fast.parameters())
+    assert compiled.check_training_loss(fast, loss_of) and len(losses) == 2  # once
+
+
+# -- real compiles -------------------------------------------------------------------------
+
+
+def test_compiled_matches_eager_small_case() -> None:
+    """One real compile in the default suite: a one-layer self-attention head, float64."""
+    assert_compiled_matches_eager("self_attention", backbone_options={"hidden_features": ()})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("structure", STRUCTURES)
+@pytest.mark.parametrize("backbone", list_backbones())
+def test_compiled_matches_eager_every_backbone(backbone: str, structure: str) -> None:
+    assert_compiled_matches_eager(backbone, structure)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"energy_context": "pairwise"},
+        {"own_gains": True},
+        {"damping_floor": 0.3},
+        {"structure": "paper", "j_form": "general"},
+    ],
+    ids=["pairwise", "own_gains", "damping_floor", "paper_general_j"],
+)
+def test_compiled_matches_eager_options_on_a_time_varying_graph(options: dict) -> None:
+    """Time-varying swapping: neighbourhoods change size along the rollout, one dynamic graph."""
+    assert_compiled_matches_eager("self_attention", task="time_varying_swapping", **options)
