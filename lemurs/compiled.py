@@ -5,9 +5,10 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 ``∇H = ∂(Σ_i H^(i))/∂x`` comes from :func:`torch.func.grad` (``torch.compile`` refuses
 ``autograd.grad(create_graph=True)``); the rest is the head's own code
 (:meth:`~lemurs.head.PortHamiltonianPolicy.tokens_of_members`, ``hamiltonian``, the R and J
-operators), traced whole (``fullgraph=True``) with dynamic shapes, so one compile serves every
-batch size, team size and neighbourhood size: time-varying graphs are rebuilt eagerly at every
-evaluation (as in eager) and their padded neighbourhoods handed to the compiled function.
+operators), traced whole (``fullgraph=True``). Time-varying graphs are rebuilt eagerly at every
+evaluation (as in eager) and their padded neighbourhoods, bucketed to a power of two of slots
+(:func:`bucketed_slots`), handed to the compiled function; graphs are static, one per batch
+size, team size and slot bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process.
 
 Each policy checks the compiled path once per grad mode, on its first rollout (or on the first
 training batch, :func:`check_training_loss`): the loss — or the rollout — and the parameter
@@ -44,8 +45,12 @@ VELOCITY = 2
 RELATIVE_TOLERANCE = 1e-4
 #: Inductor's cache folder (``TORCHINDUCTOR_CACHE_DIR``), set here unless already set.
 CACHE_ENVIRONMENT = "TORCHINDUCTOR_CACHE_DIR"
-#: ``dynamic`` of ``torch.compile``: one graph for every batch, team and neighbourhood size.
-DYNAMIC_SHAPES: bool | None = True
+#: ``dynamic`` of ``torch.compile``. Static graphs measured faster (2.8× eager against 2.2× with
+#: dynamic shapes, self-attention, batch 100, n = 4) and cold-compile in half the time; a new
+#: batch size, team size or neighbourhood bucket compiles its own graph (seconds once cached).
+DYNAMIC_SHAPES: bool | None = False
+#: Graphs one compiled field may hold (dynamo's per-function limit, shared by all policies).
+RECOMPILE_LIMIT = 64
 DEFAULT_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "lemurs", "inductor")
 
 
@@ -128,8 +133,30 @@ def compiled_field(policy: "PortHamiltonianPolicy", dynamics: str) -> Callable[.
         def field_of(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor) -> Tensor:
             return closed_loop_field(policy, dynamics, state, goal, member, mask, weight)
 
+        dynamo = torch._dynamo.config
+        dynamo.recompile_limit = max(dynamo.recompile_limit, RECOMPILE_LIMIT)
         fields[dynamics] = torch.compile(field_of, fullgraph=True, dynamic=DYNAMIC_SHAPES)
     return fields[dynamics]
+
+
+def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Neighbourhoods padded to the next power of two of slots, ``S → 2^⌈log₂ S⌉``, so that a
+    time-varying graph's changing largest neighbourhood maps to a few compiled shapes. Padding
+    slots (mask False, weight 0, member the ego) change nothing the head computes.
+
+    Shapes:
+        member, mask, weight: ``[N, S]`` → ``[N, S']``
+    """
+    slots = member.shape[1]
+    bucket = 1 << max(slots - 1, 0).bit_length()
+    if bucket == slots:
+        return member, mask, weight
+    extra = bucket - slots
+    return (
+        torch.cat([member, member[:, :1].expand(-1, extra)], dim=1),
+        torch.cat([mask, mask.new_zeros(mask.shape[0], extra)], dim=1),
+        torch.cat([weight, weight.new_zeros(weight.shape[0], extra)], dim=1),
+    )
 
 
 class CompiledClosedLoop(nn.Module):
@@ -145,6 +172,8 @@ class CompiledClosedLoop(nn.Module):
 
     def forward(self, time: Tensor, state: Tensor) -> Tensor:
         member, mask, weight = self.policy.neighbourhoods(state)
+        if self.policy.task_for(state.shape[1]).time_varying:
+            member, mask, weight = bucketed_slots(member, mask, weight)
         if torch.is_grad_enabled() and not state.requires_grad:
             # the start of a training rollout: the same graph as every later step (one compile)
             state = state.detach().requires_grad_(True)

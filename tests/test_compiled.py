@@ -180,3 +180,70 @@ def test_compiled_matches_eager_every_backbone(backbone: str, structure: str) ->
 def test_compiled_matches_eager_options_on_a_time_varying_graph(options: dict) -> None:
     """Time-varying swapping: neighbourhoods change size along the rollout, one dynamic graph."""
     assert_compiled_matches_eager("self_attention", task="time_varying_swapping", **options)
+
+
+# -- training and the benchmarks, with the compile itself replaced by the eager functional field --
+
+
+@pytest.fixture
+def uncompiled_field(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The compiled path's plumbing without the compile (seconds instead of minutes)."""
+    monkeypatch.setattr(
+        compiled, "compiled_field", lambda policy, dynamics: lambda *inputs: compiled.closed_loop_field(policy, dynamics, *inputs)
+    )
+
+
+def test_training_step_checks_the_loss_once(uncompiled_field: None) -> None:
+    from lemurs.benchmarks.train_step import expert_windows
+    from lemurs.training import LemursModule
+
+    module = LemursModule(backbone="gnn", structure="paper", compile=True)
+    assert "compile" not in module.policy.config  # an execution choice, not part of the model
+    batch = expert_windows("fixed_swapping", 4, 3, 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", compiled.CompileFallbackWarning)
+        warnings.filterwarnings("ignore", message=".*self.trainer.*")  # no Trainer: logging is a no-op
+        loss = module.training_step(batch, 0)
+    assert compiled.compiled_state(module.policy).checked == {True}
+    eager = LemursModule(backbone="gnn", structure="paper")
+    eager.load_state_dict(module.state_dict())
+    torch.testing.assert_close(loss, eager.compute_loss(batch, training=True)[0], rtol=1e-5, atol=0)
+
+
+@pytest.mark.parametrize("suite", ["backbones", "train-step", "rollout"])
+def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, tmp_path) -> None:
+    import json
+
+    from lemurs.bench import main as bench
+
+    output = tmp_path / "bench.json"
+    common = ["--repeats", "1", "--in-process", "--json", str(output), "--compile"]
+    options = {
+        "backbones": ["--backbones", "mlp", "--batch", "3", "--robots", "4", "--structures", "matched", "paper", "--warmup", "0"],
+        "train-step": ["--batch", "3", "4", "--structures", "paper", "--warmup", "0"],
+        "rollout": ["--robots", "6", "--steps", "3", "--tasks", "time_varying_swapping", "--eager-too"],
+    }[suite]
+    assert bench([suite, *common, *options]) == 0
+    rows = json.loads(output.read_text())["rows"]
+    compiled_rows = [row for row in rows if row["mode"] == "compiled"]
+    assert compiled_rows and all(row["fallback"] == "no" and row["compile_s"] > 0 and row["speedup"] > 0 for row in compiled_rows)
+    if suite != "rollout":
+        assert len(rows) == 2 * len(compiled_rows)  # eager beside every compiled row
+
+
+@pytest.mark.slow
+def test_fit_with_model_compile(tmp_path) -> None:
+    """``lemurs fit --model.compile true``: a few real compiled steps and validations, no fallback."""
+    from pathlib import Path
+
+    from lemurs.training import fit
+
+    base = Path(__file__).resolve().parents[1] / "configs" / "base.yaml"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", compiled.CompileFallbackWarning)
+        summary = fit(["--config", str(base), "--run_root", str(tmp_path / "runs"), "--wandb_mode", "disabled",
+                       "--model.compile", "true", "--data.cache_dir", str(tmp_path / "data"),
+                       "--data.trajectories", "4", "--data.samples", "20", "--data.batch_size", "8",
+                       "--data.eval_windows", "8", "--trainer.max_steps", "3", "--trainer.val_check_interval", "3",
+                       "--trainer.enable_progress_bar", "false"])  # fmt: skip
+    assert summary["status"] == "finished"

@@ -7,6 +7,11 @@ time, the time per robot-step (seconds / (steps × robots × teams)), and the pe
 fresh ``spawn`` subprocess per case. The policy is the untrained self-attention policy
 (seeded) unless ``--checkpoint`` gives a trained one; the head's cost is O(edges), so a
 trained policy differs only through the time-varying graphs it produces.
+
+``--compile`` rolls out with the compiled head (``create_policy(..., compile=True)``); its
+first (short) rollout — the compile and the check against eager — is timed apart as
+``compile_s``. ``--eager-too`` adds the eager rollout of each case to the same process,
+alternating with the compiled one, with ``speedup`` = eager / compiled.
 """
 
 from __future__ import annotations
@@ -26,13 +31,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--teams", type=int, default=1, help="teams rolled out together (default 1)")
     parser.add_argument("--backbone", default="self_attention", help="backbone of the untrained policy")
     parser.add_argument("--checkpoint", default=None, help="a trained policy checkpoint instead")
+    parser.add_argument("--compile", action="store_true", help="roll out with the compiled head")
+    parser.add_argument("--eager-too", action="store_true", help="with --compile: also time eager, interleaved")
     parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
 
 
 def measure_case(
-    task_name: str, robots: int, steps: int, teams: int, backbone: str, checkpoint: str | None, threads: int, repeats: int
-) -> dict[str, Any]:
+    task_name: str, robots: int, steps: int, teams: int, backbone: str, checkpoint: str | None, threads: int, repeats: int,
+    compile: bool = False, eager_too: bool = False,
+) -> dict[str, Any]:  # fmt: skip
     """Time one no-grad rollout case in this process."""
+    import statistics
+    import time
+
     import torch
 
     from lemurs.bench import current_rss_mb, median_time, peak_rss_mb
@@ -47,21 +58,42 @@ def measure_case(
         trained = load_policy(checkpoint)
         config = dict(trained.config)
         config["task"] = {**config["task"], "name": task_name, "robots": robots}
-        policy = create_policy(**config)
+        policy = create_policy(**config, compile=compile)
         policy.load_state_dict(trained.state_dict())
     else:
         torch.manual_seed(0)
-        policy = create_policy(backbone, task)
+        policy = create_policy(backbone, task, compile=compile)
     policy.eval()
     state, goal = task.sample_evaluation_initial(teams, torch.Generator().manual_seed(0))
     rss_before = current_rss_mb()
     final: dict[str, torch.Tensor] = {}
+    extra: dict[str, Any] = {}
 
-    def rollout() -> None:
+    def rollout(which: Any = policy) -> None:
         with torch.no_grad():
-            final["trajectory"] = policy.rollout(state, goal, steps)
+            final["trajectory"] = which.rollout(state, goal, steps)
 
-    median, times = median_time(rollout, repeats=repeats, warmup=1 if robots <= 64 else 0)
+    if compile:
+        from lemurs.compiled import compiled_state
+
+        begin = time.perf_counter()
+        with torch.no_grad():
+            policy.rollout(state, goal, 2)
+        extra = {"compile_s": time.perf_counter() - begin, "fallback": compiled_state(policy).fallback or "no"}
+    if compile and eager_too:
+        eager = create_policy(**{**policy.config, "task": task})
+        eager.load_state_dict(policy.state_dict())
+        eager.eval()
+        wall: dict[str, list[float]] = {"eager": [], "compiled": []}
+        for _ in range(repeats):
+            for name, which in (("eager", eager), ("compiled", policy)):
+                begin = time.perf_counter()
+                rollout(which)
+                wall[name].append(time.perf_counter() - begin)
+        median, times = statistics.median(wall["compiled"]), wall["compiled"]
+        extra.update(eager_seconds=statistics.median(wall["eager"]), speedup=statistics.median(wall["eager"]) / median)
+    else:
+        median, times = median_time(rollout, repeats=repeats, warmup=1 if robots <= 64 and not compile else 0)
     trajectory = final["trajectory"]
     return {
         "task": task.name,
@@ -69,6 +101,8 @@ def measure_case(
         "teams": teams,
         "steps": steps,
         "solver": policy.solver,
+        "mode": "compiled" if compile else "eager",
+        **extra,
         "seconds": median,
         "min_seconds": min(times),
         "us_per_robot_step": 1e6 * median / (steps * robots * teams),
@@ -89,6 +123,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
     for task in [TASKS.resolve(name) for name in args.tasks]:
         for robots in args.robots:
-            arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats)
+            arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats,
+                         args.compile, args.eager_too)  # fmt: skip
             rows.append(run_case(measure_case, arguments, f"rollout {task} n={robots}", args.in_process))
     return rows
