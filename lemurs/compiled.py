@@ -273,32 +273,34 @@ def check_training_loss(policy: "PortHamiltonianPolicy", loss_of: Callable[[], T
 
 
 def rollout(
-    policy: "PortHamiltonianPolicy", goal: Tensor, dynamics: str, integrate: Callable[[nn.Module], Tensor]
+    policy: "PortHamiltonianPolicy", start: Tensor, goal: Tensor, dynamics: str, integrate: Callable[[nn.Module], Tensor]
 ) -> Tensor:
     """A rollout of a ``compile=True`` policy: ``integrate(field)`` with the compiled field once
-    it is checked, else with the eager :class:`~lemurs.head.ClosedLoop`. The first rollout per
-    grad mode checks on itself: with gradients, the mean square of the rollout and its
-    parameter gradients; without, the rollout."""
+    it is checked, else with the eager :class:`~lemurs.head.ClosedLoop`.
+
+    The first rollout per grad mode checks the field at its start (one evaluation, so the
+    check does not depend on the rollout's length, over which float rounding compounds):
+    with gradients, the mean square of ``f(x_0)`` and its parameter gradients; without, ``f(x_0)``.
+    """
     from lemurs.head import ClosedLoop
 
     state = compiled_state(policy)
 
-    def integrate_current() -> Tensor:
+    def current_field() -> nn.Module:
         if state.forced == "eager" or state.fallback is not None:
-            return integrate(ClosedLoop(policy, goal, dynamics))
-        return integrate(CompiledClosedLoop(policy, goal, dynamics))
+            return ClosedLoop(policy, goal, dynamics)
+        return CompiledClosedLoop(policy, goal, dynamics)
 
-    if state.forced is None and not check(policy, lambda: _checked_value(integrate_current())):
-        return integrate_current()
+    def field_at_start() -> Tensor:
+        value = current_field()(torch.zeros((), dtype=start.dtype), start)
+        return value.pow(2).mean() if torch.is_grad_enabled() else value
+
+    if state.forced is None:
+        check(policy, field_at_start)
     try:
-        return integrate_current()
+        return integrate(current_field())
     except Exception as error:  # noqa: BLE001 - e.g. a recompile that fails on new shapes
-        if state.forced is not None:
+        if state.forced is not None or state.fallback is not None:
             raise
         fall_back(policy, f"failed ({type(error).__name__})")
-        return integrate_current()
-
-
-def _checked_value(trajectory: Tensor) -> Tensor:
-    """What the start-up check of a rollout compares: its mean square with gradients, else itself."""
-    return trajectory.pow(2).mean() if torch.is_grad_enabled() else trajectory
+        return integrate(current_field())

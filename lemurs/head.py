@@ -488,7 +488,7 @@ class PortHamiltonianPolicy(nn.Module):
         if self.compile_enabled:
             from lemurs import compiled
 
-            return compiled.rollout(self, goal, dynamics, integrate)
+            return compiled.rollout(self, state, goal, dynamics, integrate)
         return integrate(ClosedLoop(self, goal, dynamics))
 
     def dense_operators(self, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
