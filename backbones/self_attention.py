@@ -13,14 +13,14 @@ from .base import Backbone, TokenSet
 
 
 def token_products(left: Tensor, right: Tensor) -> Tensor:
-    """``left @ rightᵀ`` per ego, ``[N, S, r] × [N, T, r] → [N, S, T]``.
+    """``left @ right`` per ego, ``[N, S, K] × [N, K, T] → [N, S, T]``.
 
     Under ``torch.compile`` as a broadcast multiply-and-sum, which Inductor fuses with its
     neighbours (the matrices are tiny, ``|S_i|`` ≈ 3); eager keeps ``bmm``, faster there.
     """
     if torch.compiler.is_compiling():
-        return (left.unsqueeze(2) * right.unsqueeze(1)).sum(-1)
-    return torch.bmm(left, right.transpose(1, 2))
+        return (left.unsqueeze(-1) * right.unsqueeze(1)).sum(2)
+    return torch.bmm(left, right)
 
 
 class SelfAttentionLayer(nn.Module):
@@ -72,13 +72,13 @@ class SelfAttentionLayer(nn.Module):
         """The attention map ``softmax(S)`` ``[N, S, S]`` and the squashed values ``β(V)``."""
         scale, bias = masking if masking is not None else self.masking(mask, features.dtype)
         query, key, value = torch.sigmoid(self.query_key_value(features)).chunk(3, dim=-1)
-        return torch.softmax(token_products(query * scale, key) + bias, dim=-1), value
+        return torch.softmax(token_products(query * scale, key.transpose(1, 2)) + bias, dim=-1), value
 
     def forward(self, features: Tensor, mask: Tensor, masking: tuple[Tensor, Tensor] | None = None) -> Tensor:
         """Padding rows are not zeroed here (keys are masked, so they never reach real
         tokens); :class:`SelfAttention` zeroes them once at the end."""
         weights, value = self.attention(features, mask, masking)
-        return F.silu(self.output(F.silu(token_products(weights, value.transpose(1, 2)))))
+        return F.silu(self.output(F.silu(token_products(weights, value))))
 
 
 @register_backbone("self_attention", aliases=("lemurs",))

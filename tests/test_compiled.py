@@ -99,6 +99,21 @@ def test_fixed_size_token_graph_aggregates_as_the_masked_one(pattern: str, monke
         torch.testing.assert_close(fixed[mask], reference[mask], rtol=1e-12, atol=1e-12)
 
 
+def test_compile_forms_of_the_backbones_match_eager(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What the backbones compute differently under compile (broadcast attention products, the
+    mask-free GNN adjacency) equals their eager encodings."""
+    for backbone in list_backbones():
+        policy, _, state, goal = _pair(backbone, "paper", "time_varying_swapping")
+        rj, energy = policy.token_sets(state, goal)
+        reference = [policy.r_encoder(rj), policy.h_encoder(energy.tokens)]
+        monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+        rj, energy = policy.token_sets(state, goal)
+        under_compile = [policy.r_encoder(rj), policy.h_encoder(energy.tokens)]
+        monkeypatch.undo()
+        for mine, expected in zip(under_compile, reference):
+            torch.testing.assert_close(mine[rj.mask], expected[rj.mask], rtol=1e-12, atol=1e-12)
+
+
 def test_forced_mismatch_falls_back_to_eager_with_a_warning(monkeypatch: pytest.MonkeyPatch) -> None:
     """A compiled field that disagrees with eager is caught on the first rollout: one-line
     warning, the eager rollout returned, eager from then on."""
