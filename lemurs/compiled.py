@@ -6,7 +6,7 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 ``autograd.grad(create_graph=True)``); the rest is the head's own code
 (:meth:`~lemurs.head.PortHamiltonianPolicy.tokens_of_members`, ``hamiltonian``, the R and J
 operators), traced whole (``fullgraph=True``). Time-varying graphs are rebuilt eagerly at every
-evaluation (as in eager) and their padded neighbourhoods, bucketed to a power of two of slots
+evaluation (as in eager) and their padded neighbourhoods, bucketed to an even number of slots
 (:func:`bucketed_slots`), handed to the compiled function; graphs are static, one per batch
 size, team size and slot bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process.
 
@@ -140,15 +140,16 @@ def compiled_field(policy: "PortHamiltonianPolicy", dynamics: str) -> Callable[.
 
 
 def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Neighbourhoods padded to the next power of two of slots, ``S → 2^⌈log₂ S⌉``, so that a
-    time-varying graph's changing largest neighbourhood maps to a few compiled shapes. Padding
-    slots (mask False, weight 0, member the ego) change nothing the head computes.
+    """Neighbourhoods padded to an even number of slots, ``S → 2⌈S/2⌉``, so that a time-varying
+    graph's changing largest neighbourhood maps to half as many compiled shapes. Padding slots
+    (mask False, weight 0, member the ego) change nothing the head computes, but cost as much as
+    real ones, hence no coarser buckets.
 
     Shapes:
         member, mask, weight: ``[N, S]`` → ``[N, S']``
     """
     slots = member.shape[1]
-    bucket = 1 << max(slots - 1, 0).bit_length()
+    bucket = slots + slots % 2
     if bucket == slots:
         return member, mask, weight
     extra = bucket - slots

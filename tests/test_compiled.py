@@ -81,6 +81,17 @@ def test_functional_field_matches_vector_field(backbone: str, structure: str) ->
             torch.testing.assert_close(mine, expected, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.parametrize("backbone", ["gnnsa", "graph_transformer"])
+def test_padding_slot_buckets_change_nothing(backbone: str) -> None:
+    eager, _, state, goal = _pair(backbone, "matched", "time_varying_swapping")
+    member, mask, weight = eager.neighbourhoods(state)
+    padded = (torch.cat([member, member[:, :1]], 1), torch.cat([mask, mask[:, :1] & False], 1), torch.cat([weight, 0 * weight[:, :1]], 1))
+    assert compiled.bucketed_slots(*padded)[0].shape[1] == padded[0].shape[1] + padded[0].shape[1] % 2
+    reference = compiled.closed_loop_field(eager, "robots", state, goal, member, mask, weight)
+    field = compiled.closed_loop_field(eager, "robots", state, goal, *compiled.bucketed_slots(*padded))
+    torch.testing.assert_close(field, reference, rtol=1e-12, atol=1e-12)
+
+
 @pytest.mark.parametrize("pattern", ["complete", "star"])
 def test_fixed_size_token_graph_aggregates_as_the_masked_one(pattern: str, monkeypatch: pytest.MonkeyPatch) -> None:
     """The compile-friendly token graph gives every real token the encodings of the masked one."""
