@@ -5,8 +5,9 @@ this process per step (``cpu_ms``: on a busy machine it stays close to what an i
 time would be, for one thread) and peak RSS; each backbone runs in a fresh ``spawn``
 subprocess so that peak RSS figures do not mix (``--in-process`` runs them all here instead).
 
-Reference: the authors' released code needs 64–79 ms (MLP), 67–75 ms (GNN) and 86–92 ms
-(GNNSA) per step at batch 100, n = 4; the target is at least 5× faster for each. ``--profile``
+Reference: the authors' released code needs 241 ms (self-attention, 1 thread), 64–79 ms (MLP),
+67–75 ms (GNN) and 86–92 ms (GNNSA, 2 threads) per step at batch 100, n = 4; the target is at
+least 5× faster for each. ``--profile``
 prints where the time of the steps goes (``torch.profiler``, operators by self CPU time).
 
 ``--compile`` times the compiled head (``create_policy(..., compile=True)``) beside eager, steps
@@ -23,8 +24,11 @@ from typing import Any
 
 from lemurs.bench import run_case
 
-#: The released code's step times in ms (batch 100, n = 4), low and high.
-REFERENCE_MS: dict[str, tuple[float, float]] = {"mlp": (64.0, 79.0), "gnn": (67.0, 75.0), "gnnsa": (86.0, 92.0)}
+#: The released code's step times in ms (batch 100, n = 4), low and high: self-attention at one
+#: thread, the baselines at two (idle machine).
+REFERENCE_MS: dict[str, tuple[float, float]] = {
+    "self_attention": (241.0, 241.0), "mlp": (64.0, 79.0), "gnn": (67.0, 75.0), "gnnsa": (86.0, 92.0),
+}  # fmt: skip
 #: How much faster than the reference's fastest step each backbone should be.
 TARGET_SPEEDUP = 5.0
 
@@ -197,7 +201,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         if profile:
             print(profile)
     print(
-        "reference: the released code's 64-79 ms (MLP), 67-75 ms (GNN), 86-92 ms (GNNSA) per step at batch 100, "
-        f"n = 4; target: {TARGET_SPEEDUP:g}x faster than the fastest of each"
+        "reference: the released code's 241 ms (self-attention, 1 thread), 64-79 ms (MLP), 67-75 ms (GNN), "
+        f"86-92 ms (GNNSA) (2 threads) per step at batch 100, n = 4; target: {TARGET_SPEEDUP:g}x faster than the fastest of each"
     )
     return rows
