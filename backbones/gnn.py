@@ -8,6 +8,7 @@ from torch import Tensor
 from . import register_backbone
 from .base import TokenSet
 from .mlp import MLP, team_slots
+from .self_attention import token_products
 
 #: Key of the ego-relative graph shift in a :class:`TokenSet`'s cache (shared by R, J and H).
 _SHIFT_KEY = "relative_graph_shift"
@@ -90,4 +91,4 @@ class GNN(MLP):
         return relative_graph_shift(tokens)
 
     def mix(self, tokens: TokenSet, placed: Tensor) -> Tensor:
-        return torch.bmm(self.shift(tokens), placed)
+        return token_products(self.shift(tokens), placed)  # S_i X_i, fused under torch.compile
