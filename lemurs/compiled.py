@@ -43,6 +43,10 @@ VELOCITY = 2
 #: Largest relative difference between compiled and eager losses (or rollouts) and parameter
 #: gradients that the start-up check accepts.
 RELATIVE_TOLERANCE = 1e-4
+#: A parameter whose gradient norm is below this fraction of the whole gradient's is compared
+#: against that fraction (measured: graph_transformer, float32, 1.4e-3 relative in one tiny
+#: gradient, while float64 agrees to 1e-8).
+GRADIENT_FLOOR = 1e-2
 #: Inductor's cache folder (``TORCHINDUCTOR_CACHE_DIR``), set here unless already set.
 CACHE_ENVIRONMENT = "TORCHINDUCTOR_CACHE_DIR"
 #: ``dynamic`` of ``torch.compile``. Static graphs measured faster (2.8× eager against 2.2× with
@@ -239,10 +243,12 @@ def compare_with_eager(policy: "PortHamiltonianPolicy", loss_of: Callable[[], Te
     loss_error = relative_difference(loss, eager_loss)
     if not loss_error <= RELATIVE_TOLERANCE:
         return f"differs from eager (relative {loss_error:.1e} in the loss)"
-    total = torch.cat([g.reshape(-1) for g in eager_gradients]) if eager_gradients else None
-    for name_gradient, reference in zip(gradients, eager_gradients):
-        floor = 1e-6 * float(total.norm())  # a parameter whose gradient is ~0 compares absolutely
-        error = float((name_gradient - reference).norm()) / max(float(reference.norm()), floor, 1e-30)
+    total = float(torch.cat([g.reshape(-1) for g in eager_gradients]).norm()) if eager_gradients else 0.0
+    for gradient, reference in zip(gradients, eager_gradients):
+        # relative per parameter tensor; one whose gradient is under 1 % of the whole compares
+        # against 1 % of the whole (float32 rounding dominates tiny gradients)
+        scale = max(float(reference.norm()), GRADIENT_FLOOR * total, 1e-30)
+        error = float((gradient - reference).norm()) / scale
         if not error <= RELATIVE_TOLERANCE:
             return f"differs from eager (relative {error:.1e} in a parameter gradient)"
     return None
