@@ -272,4 +272,4 @@ def test_fit_with_model_compile(tmp_path) -> None:
                        "--data.trajectories", "4", "--data.samples", "20", "--data.batch_size", "8",
                        "--data.eval_windows", "8", "--trainer.max_steps", "3", "--trainer.val_check_interval", "3",
                        "--trainer.enable_progress_bar", "false"])  # fmt: skip
-    assert summary["status"] == "finished"
+    assert summary["status"] == "completed"
