@@ -6,7 +6,8 @@
 * the masked self-attention layer of the LEMURS encoder, :class:`SelfAttentionLayer`
   (paper Eqs. (selfattention)–(selfattention2));
 * what the PyG backbones share: :func:`check_graph_options`, :func:`reset_output_layer`,
-  :func:`token_nodes`.
+  :func:`token_nodes`;
+* the per-ego matrix product of the GNN filter and the attention, :func:`token_products`.
 """
 
 from __future__ import annotations
@@ -34,7 +35,20 @@ __all__ = [
     "reset_output_layer",
     "team_slots",
     "token_nodes",
+    "token_products",
 ]
+
+
+def token_products(left: Tensor, right: Tensor) -> Tensor:
+    """``left @ right`` per ego, ``[N, S, K] × [N, K, T] → [N, S, T]``.
+
+    Under ``torch.compile`` as a broadcast multiply-and-sum, which Inductor fuses with its
+    neighbours (the matrices are tiny, ``|S_i|`` ≈ 3); eager keeps ``bmm``, faster there.
+    """
+    if torch.compiler.is_compiling():
+        return (left.unsqueeze(-1) * right.unsqueeze(1)).sum(2)
+    return torch.bmm(left, right)
+
 
 # ---------------------------------------------------------------------------------------
 # The baselines' team slots and layer (MLP, GNN, GNNSA)
@@ -187,7 +201,9 @@ def relative_graph_shift(tokens: TokenSet) -> Tensor:
     # The team adjacency, flat: A[b*n + i, m] = weight of ego (b, i) towards robot m.
     adjacency = tokens.weight.new_zeros(egos * robots)
     row = ego.unsqueeze(1).expand_as(tokens.member)
-    adjacency = adjacency.index_put(((row * robots + tokens.member_robot)[tokens.mask],), tokens.weight[tokens.mask])
+    # padding slots (member: the ego) add zero, so no data-dependent masking (torch.compile)
+    entry = (row * robots + tokens.member_robot).reshape(-1)
+    adjacency = adjacency.index_add(0, entry, (tokens.weight * tokens.mask.to(tokens.weight.dtype)).reshape(-1))
     adjacency = adjacency.view(egos, robots)
     # Robot of each relative slot: (i + k) mod n, as a flat ego index of the same team.
     offsets = torch.arange(robots, device=ego.device)
@@ -214,7 +230,7 @@ class GraphShiftLayer(TeamSlotLayer):
         return relative_graph_shift(tokens)
 
     def mix(self, tokens: TokenSet, placed: Tensor) -> Tensor:
-        return torch.bmm(self.shift(tokens), placed)
+        return token_products(self.shift(tokens), placed)  # S_i X_i, fused under torch.compile
 
 
 # ---------------------------------------------------------------------------------------
@@ -271,14 +287,13 @@ class SelfAttentionLayer(nn.Module):
         """The attention map ``softmax(S)`` ``[N, S, S]`` and the squashed values ``β(V)``."""
         scale, bias = masking if masking is not None else self.masking(mask, features.dtype)
         query, key, value = torch.sigmoid(self.query_key_value(features)).chunk(3, dim=-1)
-        scores = torch.bmm(query * scale, key.transpose(1, 2)) + bias
-        return torch.softmax(scores, dim=-1), value
+        return torch.softmax(token_products(query * scale, key.transpose(1, 2)) + bias, dim=-1), value
 
     def forward(self, features: Tensor, mask: Tensor, masking: tuple[Tensor, Tensor] | None = None) -> Tensor:
         """Padding rows are not zeroed here (keys are masked, so they never reach real
         tokens); :class:`SelfAttention` zeroes them once at the end."""
         weights, value = self.attention(features, mask, masking)
-        return F.silu(self.output(F.silu(torch.bmm(weights, value))))
+        return F.silu(self.output(F.silu(token_products(weights, value))))
 
 
 # ---------------------------------------------------------------------------------------
