@@ -147,6 +147,10 @@ class Backbone(nn.Module):
         default_j_form: the J parametrisation the head uses with this backbone unless told
             otherwise: ``"gyrator"`` (``[J]_ii = z_i [[0, I], [-I, 0]]``, 1 encoding per token)
             or ``"general"`` (``[J]_ij = Z_ij - Z_ji^T``, 16 per token).
+        per_ego: True for encoders whose encodings of an ego depend on that ego's own tokens
+            alone, so any subset of egos can be encoded on its own (``lemurs.width_groups``
+            encodes large teams in groups of similar ``|S_e|``); False for the GNN baselines,
+            whose graph shift reads the neighbours' rows of the adjacency.
 
     Args:
         in_features: token features (4 for R and J, 6 for H).
@@ -157,6 +161,7 @@ class Backbone(nn.Module):
 
     any_team_size: bool = True
     default_j_form: str = "gyrator"
+    per_ego: bool = True
 
     def __init__(self, in_features: int, out_features: int, *, role: str = "R", team_size: int | None = None) -> None:
         super().__init__()

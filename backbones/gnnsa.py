@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from .base import TokenSet
-from .layers import GraphShiftLayer, SelfAttentionLayer
+from .layers import GraphShiftLayer, SelfAttentionLayer, softmax_last
 from .registry import register_backbone
 
 #: Token features the attention reads: the relative state ``Δx`` (the first 4 features of
@@ -30,7 +30,7 @@ def self_token_attention(layer: SelfAttentionLayer, features: Tensor, mask: Tens
     query, key, value = torch.sigmoid(layer.query_key_value(features)).chunk(3, dim=-1)
     count = mask.sum(dim=1, keepdim=True).clamp(min=1).to(features.dtype)
     scores = (query[:, :1] * key).sum(-1) / count.sqrt()  # [N, S]
-    weights = torch.softmax(scores.masked_fill(~mask, float("-inf")), dim=-1)
+    weights = softmax_last(scores.masked_fill(~mask, float("-inf")))
     mixed = F.silu((weights.unsqueeze(-1) * value).sum(1))
     return F.silu(layer.output(mixed))
 

@@ -41,6 +41,7 @@ from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding
 from lemurs.neighbourhood import expand_hops, live_edge_weights, padded_neighbourhoods, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
+from lemurs.width_groups import encode
 
 J_FORMS = ("gyrator", "general")
 DYNAMICS = ("robots", "desired")
@@ -334,7 +335,7 @@ class PortHamiltonianPolicy(nn.Module):
         term of their deviation from the goal layout, so ``U = 0`` and ``∇U = 0`` there.
         """
         pairwise = self.energy_context == "pairwise"
-        encoding = pairwise_encoding(self.h_encoder, energy.tokens) if pairwise else self.h_encoder(energy.tokens)
+        encoding = pairwise_encoding(self.h_encoder, energy.tokens) if pairwise else encode(self.h_encoder, energy.tokens)
         weight = energy.weight.unsqueeze(-1)
         quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * weight).sum((1, 2))
         potential_weight = weight * energy.potential.unsqueeze(-1).to(encoding.dtype)
@@ -419,8 +420,7 @@ class PortHamiltonianPolicy(nn.Module):
             energy, gradient = energy.detach(), gradient.detach()
             rj_tokens = rj_tokens.with_features(rj_tokens.features.detach())
         flat_gradient = gradient.reshape(-1, STATE)
-        r_encoding = self.r_encoder(rj_tokens)
-        j_encoding = self.j_encoder(rj_tokens)
+        r_encoding, j_encoding = encode(self.r_encoder, rj_tokens), encode(self.j_encoder, rj_tokens)
         flow = self.apply_interconnection(j_encoding, rj_tokens, flat_gradient) - self.apply_dissipation(
             r_encoding, rj_tokens, flat_gradient
         )

@@ -363,3 +363,15 @@ def test_graph_backbones_are_equivariant_to_the_order_of_the_neighbours(name, pa
     flipped = torch.cat([order[:1], order[1:].flip(0)])
     permuted = TokenSet(rj.features[:, flipped], rj.mask[:, flipped], rj.member[:, flipped], rj.weight[:, flipped], 2, 8)
     assert torch.allclose(backbone(permuted)[:, flipped], encoding, atol=1e-6)
+
+
+def test_attention_softmax_hand_worked():
+    from lemurs.backbones.layers import softmax_last
+
+    scores = torch.tensor([[0.0, float(torch.log(torch.tensor(3.0))), float("-inf")], [50.0, 50.0, 50.0]])
+    expected = torch.tensor([[0.25, 0.75, 0.0], [1 / 3, 1 / 3, 1 / 3]])
+    torch.testing.assert_close(softmax_last(scores), expected)
+    # its gradient is softmax's, checked by finite differences in float64
+    x = torch.randn(4, 3, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(softmax_last, (x,))
+    assert torch.autograd.gradgradcheck(softmax_last, (x,))

@@ -11,7 +11,10 @@ trained policy differs only through the time-varying graphs it produces.
 ``--compile`` rolls out with the compiled head (``create_policy(..., compile=True)``); its
 first (short) rollout — the compile and the check against eager — is timed apart as
 ``compile_s``. ``--eager-too`` adds the eager rollout of each case to the same process,
-alternating with the compiled one, with ``speedup`` = eager / compiled.
+alternating with the compiled one, with ``speedup`` = eager / compiled. ``--ungrouped-too``
+adds the eager rollout with every encoder called once on the whole padded token set
+(``lemurs.width_groups.disabled``), alternating with the default (width groups from 2 048
+egos), with ``grouping_speedup`` = ungrouped / default.
 """
 
 from __future__ import annotations
@@ -33,12 +36,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint", default=None, help="a trained policy checkpoint instead")
     parser.add_argument("--compile", action="store_true", help="roll out with the compiled head")
     parser.add_argument("--eager-too", action="store_true", help="with --compile: also time eager, interleaved")
+    parser.add_argument(
+        "--ungrouped-too", action="store_true", help="also time eager without width groups, interleaved"
+    )
     parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
 
 
 def measure_case(
     task_name: str, robots: int, steps: int, teams: int, backbone: str, checkpoint: str | None, threads: int, repeats: int,
-    compile: bool = False, eager_too: bool = False,
+    compile: bool = False, eager_too: bool = False, ungrouped_too: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Time one no-grad rollout case in this process."""
     import statistics
@@ -92,6 +98,22 @@ def measure_case(
                 wall[name].append(time.perf_counter() - begin)
         median, times = statistics.median(wall["compiled"]), wall["compiled"]
         extra.update(eager_seconds=statistics.median(wall["eager"]), speedup=statistics.median(wall["eager"]) / median)
+    elif ungrouped_too and not compile:
+        from lemurs import width_groups
+
+        wall = {"ungrouped": [], "grouped": []}
+        for _ in range(repeats):
+            for name in ("ungrouped", "grouped"):
+                begin = time.perf_counter()
+                if name == "ungrouped":
+                    with width_groups.disabled():
+                        rollout()
+                else:
+                    rollout()
+                wall[name].append(time.perf_counter() - begin)
+        median, times = statistics.median(wall["grouped"]), wall["grouped"]
+        ungrouped = statistics.median(wall["ungrouped"])
+        extra.update(ungrouped_seconds=ungrouped, grouping_speedup=ungrouped / median)
     else:
         median, times = median_time(rollout, repeats=repeats, warmup=1 if robots <= 64 and not compile else 0)
     trajectory = final["trajectory"]
@@ -124,6 +146,6 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     for task in [TASKS.resolve(name) for name in args.tasks]:
         for robots in args.robots:
             arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats,
-                         args.compile, args.eager_too)  # fmt: skip
+                         args.compile, args.eager_too, args.ungrouped_too)  # fmt: skip
             rows.append(run_case(measure_case, arguments, f"rollout {task} n={robots}", args.in_process))
     return rows

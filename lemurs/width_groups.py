@@ -1,0 +1,90 @@
+"""Encoders run on groups of egos of similar neighbourhood size (large teams, spec §3).
+
+A :class:`~lemurs.backbones.base.TokenSet` pads every ego to the largest ``|S_e|`` of the
+batch, and a backbone costs as much per padding slot as per real one (self-attention:
+``S²`` per ego). On a time-varying disk graph of thousands of robots most robots have no
+neighbour while a few crowd together: at 10 000 robots on time-varying swapping the mean
+``|S_e|`` is 1.1 while the largest is 3 to 13 along a rollout. :func:`encode` sorts the egos
+into groups by ``|S_e|`` rounded up to a power of two, runs the backbone on each group
+padded to its own width, and puts the encodings back in the ego order and the batch's
+padded width — the same values as one call on the whole set (padding slots zero), at a
+cost that follows the real tokens.
+
+Only for backbones that encode each ego from its own tokens alone (``Backbone.per_ego``;
+the GNN baselines' graph shift reads their neighbours' rows and are not), for token sets of
+at least :data:`MIN_EGOS` egos (below that a step costs its number of operations, and groups
+add operations), and never under ``torch.compile`` (group sizes depend on the data).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from typing import Iterator
+
+import torch
+from torch import Tensor, nn
+
+from lemurs.backbones.base import TokenSet
+
+#: Smallest token set (egos) that is split into width groups.
+MIN_EGOS = 2048
+#: Groups are used only where they cut the padded token count by at least this factor.
+MIN_SAVING = 1.5
+_GROUPS_KEY = "width_groups"
+_enabled = True
+
+
+@contextmanager
+def disabled() -> Iterator[None]:
+    """Encode every token set in one call inside the block (benchmarks compare both)."""
+    global _enabled
+    previous, _enabled = _enabled, False
+    try:
+        yield
+    finally:
+        _enabled = previous
+
+
+def width_groups(mask: Tensor) -> list[tuple[int, Tensor]] | None:
+    """``(width, egos)`` for every group of egos whose ``|S_e|`` rounds up to ``width`` (a
+    power of two, at most the padded width), or ``None`` where one call is cheaper.
+
+    Shapes:
+        mask: ``[N, S]``; each ``egos``: ``[N_g]`` (long)
+    """
+    egos, slots = mask.shape
+    if not _enabled or egos < MIN_EGOS or slots < 2 or torch.compiler.is_compiling():
+        return None
+    counts = mask.sum(dim=1)
+    width = torch.minimum(2 ** torch.ceil(torch.log2(counts.clamp(min=1).double())).long(), torch.tensor(slots))
+    present = torch.bincount(width, minlength=slots + 1)
+    if egos * slots < MIN_SAVING * int((present * torch.arange(slots + 1, device=present.device)).sum()):
+        return None
+    return [(int(w), (width == w).nonzero().squeeze(1)) for w in present.nonzero().squeeze(1).tolist()]
+
+
+def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
+    """``encoder(tokens)``, by width groups where that is cheaper (see the module).
+
+    Shapes:
+        tokens: features ``[N, S, F]``; output: ``[N, S, D]`` (padding encodings, which the head
+        ignores, may differ from one call's)
+    """
+    if not getattr(encoder, "per_ego", False):
+        return encoder(tokens)
+    if _GROUPS_KEY not in tokens._cache:
+        groups = width_groups(tokens.mask)
+        order = None if groups is None else torch.argsort(torch.cat([egos for _, egos in groups]))
+        tokens._cache[_GROUPS_KEY] = (groups, order)
+    groups, order = tokens._cache[_GROUPS_KEY]
+    if groups is None:
+        return encoder(tokens)
+    slots = tokens.num_slots
+    encoded = []
+    for width, egos in groups:
+        part = TokenSet(
+            tokens.features[egos, :width], tokens.mask[egos, :width], tokens.member[egos, :width],
+            tokens.weight[egos, :width], tokens.batch_size, tokens.num_robots,
+        )  # fmt: skip
+        encoded.append(nn.functional.pad(encoder(part), (0, 0, 0, slots - width)))
+    return torch.cat(encoded)[order]
