@@ -29,7 +29,6 @@ the full matrices for checks on small teams.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -41,7 +40,8 @@ from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding
 from lemurs.neighbourhood import expand_hops, live_edge_weights, padded_neighbourhoods, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
-from lemurs.width_groups import encode
+from lemurs.vector_field import ClosedLoop, Evaluation
+from lemurs.width_groups import encode, grouped_energies
 
 J_FORMS = ("gyrator", "general")
 DYNAMICS = ("robots", "desired")
@@ -61,24 +61,6 @@ VELOCITY = 2  # the velocity block of the matched structure
 #: paper's 16 encodings per token (and every backbone its parameter count).
 MATCHED_R_FACTOR = (VELOCITY, R_WIDTH // VELOCITY)
 OWN_GAIN_INIT = 0.4328  # softplus⁻¹(0.5)
-
-
-@dataclass
-class Evaluation:
-    """Everything one evaluation of the head computes.
-
-    Shapes:
-        flow: ``[B, n, 4]``, ``(J − R)∇H``
-        gradient: ``[B, n, 4]``, ``∇H``
-        energy: ``[B]``, ``H``
-    """
-
-    flow: Tensor
-    gradient: Tensor
-    energy: Tensor
-    tokens: TokenSet
-    r_encoding: Tensor
-    j_encoding: Tensor
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> str:
@@ -284,6 +266,11 @@ class PortHamiltonianPolicy(nn.Module):
 
     def token_sets(self, state: Tensor, goal: Tensor) -> tuple[TokenSet, EnergyTokens]:
         """R/J tokens and everything ``H`` is computed from (spec §3, §3.1)."""
+        return self.tokens_of_members(*self.members(state, goal))
+
+    def members(self, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, int, int]:
+        """What :meth:`tokens_of_members` reads: each ego's members' states and goals
+        ``[N, S, 4]``, mask, member, weight ``[N, S]``, batch and team size."""
         self._check_state(state, goal)
         member, mask, weight = self.neighbourhoods(state)
         flat_state, flat_goal = state.reshape(-1, STATE), goal.reshape(-1, STATE)
@@ -293,29 +280,42 @@ class PortHamiltonianPolicy(nn.Module):
             # A_ij as the function of the positions it is (the graph itself is built detached), so
             # ∇H includes the derivative through the edge weights of backbones that read them
             weight = live_edge_weights(task, member_state, mask, weight)
-        return self.tokens_of_members(member_state, flat_goal[member], mask, member, weight, state.shape[0], state.shape[1])
+        return member_state, flat_goal[member], mask, member, weight, state.shape[0], state.shape[1]
+
+    def ego_energies(self, state: Tensor, goal: Tensor) -> tuple[TokenSet, Tensor]:
+        """R/J tokens and every ego's ``H^(i)``, ``[N]`` (large teams: by width groups)."""
+        members = self.members(state, goal)
+        grouped = grouped_energies(self, *members)
+        if grouped is not None:
+            return grouped
+        rj, energy = self.tokens_of_members(*members)
+        return rj, self.hamiltonian(energy)
 
     def tokens_of_members(
-        self, member_state: Tensor, member_goal: Tensor, mask: Tensor, member: Tensor, weight: Tensor, batch: int, robots: int
-    ) -> tuple[TokenSet, EnergyTokens]:
+        self, member_state: Tensor, member_goal: Tensor, mask: Tensor, member: Tensor, weight: Tensor, batch: int, robots: int,
+        with_energy: bool = True,
+    ) -> tuple[TokenSet, EnergyTokens | None]:
         """Tokens from the states and goals of each ego's members (slot 0: the ego).
 
         The centralised head and one robot of the three-round protocol (``lemurs.deploy``)
-        both build their tokens here.
+        both build their tokens here (``with_energy=False``: the R/J tokens alone).
 
         Shapes:
             member_state, member_goal: ``[N, S, 4]``; mask, member, weight: ``[N, S]``
         """
         relative = relative_from_members(member_state, member_goal, mask)
         rj = TokenSet(relative, mask, member, weight, batch, robots)
-        if not self.matched:
+        if not with_energy:
+            energy = None
+        elif not self.matched:
             energy = paper_energy_tokens(rj, self.norm_offset)
         else:
             anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
             energy = matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset)
         if self.token_scale is not None:
             rj = rj.with_features(squash_tokens(rj.features, self.token_scale))
-            energy.tokens = energy.tokens.with_features(squash_tokens(energy.tokens.features, self.token_scale))
+            if energy is not None:
+                energy.tokens = energy.tokens.with_features(squash_tokens(energy.tokens.features, self.token_scale))
         return rj, energy
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:
@@ -413,8 +413,8 @@ class PortHamiltonianPolicy(nn.Module):
         batch, robots = state.shape[0], state.shape[1]
         with torch.enable_grad():
             leaf = state if state.requires_grad else state.detach().requires_grad_(True)
-            rj_tokens, energy_tokens_ = self.token_sets(leaf, goal)
-            energy = self.hamiltonian(energy_tokens_).view(batch, robots).sum(1)
+            rj_tokens, ego_energy = self.ego_energies(leaf, goal)
+            energy = ego_energy.view(batch, robots).sum(1)
             (gradient,) = torch.autograd.grad(energy.sum(), leaf, create_graph=create_graph)
         if not create_graph:
             energy, gradient = energy.detach(), gradient.detach()
@@ -437,8 +437,7 @@ class PortHamiltonianPolicy(nn.Module):
 
     def energy(self, state: Tensor, goal: Tensor) -> Tensor:
         """``H_θ(x) = Σ_i H^(i)``, ``[B]``."""
-        _, energy_tokens_ = self.token_sets(state, goal)
-        return self.hamiltonian(energy_tokens_).view(state.shape[0], state.shape[1]).sum(1)
+        return self.ego_energies(state, goal)[1].view(state.shape[0], state.shape[1]).sum(1)
 
     def vector_field(self, state: Tensor, goal: Tensor, dynamics: str | None = None) -> Tensor:
         """``dx/dt`` of a rollout: ``[v, u]`` (``"robots"``) or ``(J − R)∇H`` (``"desired"``);
@@ -501,19 +500,6 @@ class PortHamiltonianPolicy(nn.Module):
     def forward(self, state: Tensor, goal: Tensor) -> Tensor:
         """Same as :meth:`control`."""
         return self.control(state, goal)
-
-
-class ClosedLoop(nn.Module):
-    """The right-hand side ``f(t, x)`` handed to torchdiffeq (a module, for the adjoint)."""
-
-    def __init__(self, policy: PortHamiltonianPolicy, goal: Tensor, dynamics: str | None = None) -> None:
-        super().__init__()
-        self.policy = policy
-        self.goal = goal
-        self.dynamics = dynamics
-
-    def forward(self, time: Tensor, state: Tensor) -> Tensor:
-        return self.policy.vector_field(state, self.goal, self.dynamics)
 
 
 def create_policy(

@@ -7,8 +7,9 @@ neighbour while a few crowd together: at 10 000 robots on time-varying swapping 
 ``|S_e|`` is 1.1 while the largest is 3 to 13 along a rollout. :func:`encode` sorts the egos
 into groups by ``|S_e|`` rounded up to a power of two, runs the backbone on each group
 padded to its own width, and puts the encodings back in the ego order and the batch's
-padded width — the same values as one call on the whole set (padding slots zero), at a
-cost that follows the real tokens.
+padded width — the same values as one call on the whole set, at a cost that follows the
+real tokens. :func:`grouped_energies` does the same for the whole of ``H`` (energy tokens,
+encodings and ``H^(i)``, and so ``∇H``), the larger part of an evaluation of the head.
 
 Only for backbones that encode each ego from its own tokens alone (``Backbone.per_ego``;
 the GNN baselines' graph shift reads their neighbours' rows and are not), for token sets of
@@ -19,7 +20,7 @@ add operations), and never under ``torch.compile`` (group sizes depend on the da
 from __future__ import annotations
 
 from contextlib import contextmanager
-from typing import Iterator
+from typing import Any, Iterator
 
 import torch
 from torch import Tensor, nn
@@ -63,6 +64,43 @@ def width_groups(mask: Tensor) -> list[tuple[int, Tensor]] | None:
     return [(int(w), (width == w).nonzero().squeeze(1)) for w in present.nonzero().squeeze(1).tolist()]
 
 
+def _order(groups: list[tuple[int, Tensor]]) -> Tensor:
+    """The permutation that puts the groups' egos, concatenated, back in ego order."""
+    return torch.argsort(torch.cat([egos for _, egos in groups]))
+
+
+def grouped_energies(
+    policy: Any, member_state: Tensor, member_goal: Tensor, mask: Tensor, member: Tensor, weight: Tensor,
+    batch: int, robots: int,
+) -> tuple[TokenSet, Tensor] | None:  # fmt: skip
+    """The R/J tokens of every ego and its ``H^(i)`` ``[N]``, with each group's energy tokens
+    and ``H^(i)`` built from that group alone (``H^(i)`` reads ego ``i``'s tokens only), or
+    ``None`` where there are no groups worth it (then the head builds ``H`` in one piece).
+
+    ``policy`` is a :class:`~lemurs.head.PortHamiltonianPolicy`; the arguments are those of
+    its ``tokens_of_members``. The R and J encoders reuse the groups (cached on the tokens).
+
+    Shapes:
+        member_state, member_goal: ``[N, S, 4]``; mask, member, weight: ``[N, S]``
+    """
+    if not getattr(policy.h_encoder, "per_ego", False):
+        return None
+    groups = width_groups(mask)
+    if groups is None:
+        return None
+    rj, _ = policy.tokens_of_members(member_state, member_goal, mask, member, weight, batch, robots, with_energy=False)
+    order = _order(groups)
+    rj._cache[_GROUPS_KEY] = (groups, order)
+    energies = []
+    for width, egos in groups:
+        _, energy = policy.tokens_of_members(
+            member_state[egos, :width], member_goal[egos, :width], mask[egos, :width], member[egos, :width],
+            weight[egos, :width], batch, robots,
+        )  # fmt: skip
+        energies.append(policy.hamiltonian(energy))
+    return rj, torch.cat(energies)[order]
+
+
 def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
     """``encoder(tokens)``, by width groups where that is cheaper (see the module).
 
@@ -74,7 +112,7 @@ def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
         return encoder(tokens)
     if _GROUPS_KEY not in tokens._cache:
         groups = width_groups(tokens.mask)
-        order = None if groups is None else torch.argsort(torch.cat([egos for _, egos in groups]))
+        order = None if groups is None else _order(groups)
         tokens._cache[_GROUPS_KEY] = (groups, order)
     groups, order = tokens._cache[_GROUPS_KEY]
     if groups is None:

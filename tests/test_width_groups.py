@@ -126,12 +126,16 @@ def test_backbones_that_read_neighbours_rows_are_never_grouped(small_groups):
         torch.testing.assert_close(width_groups.encode(encoder, rj), encoder(rj), rtol=0, atol=0)
 
 
+HEADS = [{"structure": "matched", "own_gains": True}, {"structure": "paper"}, {"energy_context": "pairwise"}]
+
+
+@pytest.mark.parametrize("head", HEADS, ids=["matched-own-gains", "paper", "pairwise"])
 @pytest.mark.parametrize("name", [name for name in PER_EGO if backbone_class(name).any_team_size])
-def test_policy_flow_and_parameter_gradients_unchanged(name, small_groups):
-    """The head on a large time-varying team: flow and parameter gradients with groups equal
-    those of one call per encoder (``width_groups.disabled``)."""
+def test_policy_flow_and_parameter_gradients_unchanged(name, head, small_groups):
+    """The head on a large time-varying team: H, the flow and the parameter gradients with
+    groups equal those of the head in one piece (``width_groups.disabled``)."""
     torch.manual_seed(0)
-    policy = create_policy(name, "time_varying_swapping", robots=96)
+    policy = create_policy(name, "time_varying_swapping", robots=96, **head)
     state, goal = policy.task.sample_evaluation_initial(2, torch.Generator().manual_seed(3))
     mask = policy.neighbourhoods(state)[1]
     assert width_groups.width_groups(mask) is not None, "the case must exercise the groups"
@@ -140,11 +144,13 @@ def test_policy_flow_and_parameter_gradients_unchanged(name, small_groups):
         flow = policy.vector_field(state, goal, "robots")
         parameters = [p for p in policy.parameters() if p.requires_grad]
         gradients = torch.autograd.grad(flow.pow(2).mean(), parameters, allow_unused=True)
-        return flow.detach(), [torch.zeros_like(p) if g is None else g for p, g in zip(parameters, gradients)]
+        energy = policy.energy(state, goal).detach()
+        return energy, flow.detach(), [torch.zeros_like(p) if g is None else g for p, g in zip(parameters, gradients)]
 
-    flow, gradients = flow_and_gradients()
+    energy, flow, gradients = flow_and_gradients()
     with width_groups.disabled():
-        reference_flow, reference_gradients = flow_and_gradients()
+        reference_energy, reference_flow, reference_gradients = flow_and_gradients()
+    torch.testing.assert_close(energy, reference_energy, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(flow, reference_flow, rtol=1e-5, atol=1e-6)
     for gradient, reference in zip(gradients, reference_gradients):
         torch.testing.assert_close(gradient, reference, rtol=1e-4, atol=1e-6)
