@@ -128,8 +128,15 @@ class GNNSA(GraphShiftLayer):
     def shift(self, tokens: TokenSet) -> Tensor:
         """The attention-weighted graph shift ``S̃_i``, ``[N, n, n]``."""
         robots = self.team_size
-        state = tokens.features[..., :ATTENTION_IN_FEATURES]
-        weights = self_token_attention(self.attention, state, tokens.mask)  # [N, n²]
+        # R and J read the same token set through the same (shared) layer: attend once
+        key = ("gnnsa_attention", id(self.attention))
+        cached = tokens._cache.get(key)
+        if cached is not None and cached[0] is tokens.features:
+            weights = cached[1]
+        else:
+            state = tokens.features[..., :ATTENTION_IN_FEATURES]
+            weights = self_token_attention(self.attention, state, tokens.mask)  # [N, n²]
+            tokens._cache[key] = (tokens.features, weights)  # holds the features: their id stays theirs
         return super().shift(tokens) * weights.view(-1, robots, robots)
 
     def extra_repr(self) -> str:

@@ -375,3 +375,18 @@ def test_attention_softmax_hand_worked():
     x = torch.randn(4, 3, 3, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(softmax_last, (x,))
     assert torch.autograd.gradgradcheck(softmax_last, (x,))
+
+
+def test_gnnsa_attends_once_per_token_set_and_never_to_other_features():
+    """R and J share one attention layer and one token set: the second encoder reuses the
+    first's attention; a token set with other features (sharing the cache) does not."""
+    policy = build_policy("gnnsa")
+    rj, _ = real_tokens("fixed_swapping", TEAM, seed=2)
+
+    def fresh(features):
+        return TokenSet(features, rj.mask, rj.member, rj.weight, rj.batch_size, rj.num_robots)
+
+    policy.j_encoder(rj)  # fills the cache
+    torch.testing.assert_close(policy.r_encoder(rj), policy.r_encoder(fresh(rj.features)), rtol=0, atol=0)
+    other = rj.with_features(rj.features * 0.5)  # same cache, other features
+    torch.testing.assert_close(policy.r_encoder(other), policy.r_encoder(fresh(rj.features * 0.5)), rtol=0, atol=0)
