@@ -213,3 +213,40 @@ def test_a_short_default_training_run_brings_the_robots_near_their_goals(tmp_pat
     metrics = report["team_sizes"][0]["metrics"]
     assert metrics["diverged"]["mean"] == 0
     assert metrics["final_distance_learned"]["mean"] <= 0.5, metrics["final_distance_learned"]
+
+
+def test_closed_loop_bench_reports_the_policy_before_training_beside_it(tmp_path):
+    """``lemurs bench closed-loop --untrained-too``: every run also as its untrained policy
+    (same config, weights drawn with the run's seed), with the absolute test loss per robot."""
+    import argparse
+    import json
+
+    from lemurs.benchmarks import closed_loop
+
+    summary = fit(tiny(tmp_path, "--model.closed_loop_robots", "[4]", "--model.closed_loop_trials", "2", steps=6))
+    run_dir = Path(summary["run_dir"])
+    sweep = tmp_path / "sweep"
+    sweep.mkdir()
+    entry = {"name": "r", "task": "fixed_swapping", "backbone": "self_attention", "seed": 0, "overrides": {},
+             "status": "completed", "run_dir": str(run_dir)}  # fmt: skip
+    (sweep / "index.json").write_text(json.dumps({"name": "tiny", "runs": [entry]}))
+    args = argparse.Namespace(sweep=str(sweep), robots=[4, 6], trials=2, seed=0, untrained_too=True)
+    rows = closed_loop.run(args)
+    assert sorted((row["variant"], row["robots"]) for row in rows) == [
+        ("default", 4), ("default", 6), ("default (untrained)", 4), ("default (untrained)", 6)
+    ]
+    assert all(row["loss_per_robot"] > 0 for row in rows)
+    trained = {row["robots"]: row for row in rows if row["variant"] == "default"}
+    untrained = {row["robots"]: row for row in rows if row["variant"] != "default"}
+    assert trained[4]["final_learned"] != untrained[4]["final_learned"]
+    assert trained[4]["final_expert"] == untrained[4]["final_expert"]  # the same starts
+    # the untrained policy is the run's config with fresh weights from the run's seed
+    from lemurs.checkpoints import load_policy
+    from lemurs.head import create_policy
+
+    rebuilt = closed_loop.untrained_policy(run_dir / "checkpoints" / "best.ckpt", 0)
+    config = load_policy(run_dir / "checkpoints" / "best.ckpt").config
+    torch.manual_seed(0)
+    fresh = create_policy(**config)
+    for a, b in zip(rebuilt.state_dict().values(), fresh.state_dict().values()):
+        assert torch.equal(a, b)

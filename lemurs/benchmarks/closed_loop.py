@@ -14,8 +14,15 @@ under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` si
 - ``h_nonincreasing``: fraction of executed steps along which H does not rise; target ≥ 0.99
   for the matched head;
 - ``diverged``: diverged trials over all trials; target 0;
+- ``loss_per_robot``: the test loss per robot (spec §4: the squared state error against the
+  expert from the same start, averaged over the 10 s) — how closely the robots follow the
+  demonstrations, beside where they end up;
 - ``loss_n_over_train_n``: test loss per robot at n over that at the training size;
   target ≤ 10 at n = 64.
+
+``--untrained-too`` adds, for every run, the same policy before training (its config, weights
+drawn with the run's seed) as the variant ``… (untrained)``: what the head's structure and
+initial gains do alone, so that a row shows what training added.
 
 ``meets`` lists the targets a row misses (``-`` when it meets them all). No timing: the
 ``--repeats`` option is unused.
@@ -41,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], help="team sizes (default 4 12 64)")
     parser.add_argument("--trials", type=int, default=10, help="trials per team size (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
+    parser.add_argument(
+        "--untrained-too", action="store_true", help="also evaluate each run's policy before training (its config, seeded)"
+    )
 
 
 def _variant(entry: dict[str, Any]) -> str:
@@ -49,8 +59,21 @@ def _variant(entry: dict[str, Any]) -> str:
     return ", ".join(f"{key}={value}" for key, value in sorted(overrides.items())) or "default"
 
 
-def evaluate_run(checkpoint: Path, robots: list[int], trials: int, seed: int) -> dict[int, dict[str, Any]]:
-    """The trial means of one checkpoint's evaluation, per team size."""
+def untrained_policy(checkpoint: Path, seed: int) -> Any:
+    """The checkpoint's policy as it was before training: its config, weights drawn after
+    ``torch.manual_seed(seed)``."""
+    import torch
+
+    from lemurs.checkpoints import load_policy
+    from lemurs.head import create_policy
+
+    config = load_policy(checkpoint).config
+    torch.manual_seed(seed)
+    return create_policy(**config)
+
+
+def evaluate_run(checkpoint: Any, robots: list[int], trials: int, seed: int) -> dict[int, dict[str, Any]]:
+    """The trial means of one checkpoint's (or policy's) evaluation, per team size."""
     from lemurs.studies.evaluate import evaluate
 
     report = evaluate(checkpoint, robots=robots, trials=trials, seed=seed, progress=False, write=False)
@@ -115,6 +138,11 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         result = evaluate_run(checkpoint, list(args.robots), args.trials, args.seed)
         key = (_variant(entry), entry["task"], entry["backbone"])
         groups.setdefault(key, []).append((int(entry.get("seed", 0)), result))
+        if getattr(args, "untrained_too", False):
+            untrained = untrained_policy(checkpoint, int(entry.get("seed", 0)))
+            result = evaluate_run(untrained, list(args.robots), args.trials, args.seed)
+            key = (f"{_variant(entry)} (untrained)", entry["task"], entry["backbone"])
+            groups.setdefault(key, []).append((int(entry.get("seed", 0)), result))
     rows = []
     for (variant, task, backbone), seeds in groups.items():
         train_n = {int(r) for _, result in seeds for r in result}
@@ -143,6 +171,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             row["h_nonincreasing"] = _mean([r["h_nonincreasing"] for r in per_seed])
             row["diverged"] = sum(r["diverged"] for r in per_seed)
             loss = _mean([r["loss_per_robot"] for r in per_seed])
+            row["loss_per_robot"] = loss
             row["loss_n_over_train_n"] = loss / base_loss if loss is not None and base_loss else None
             row["meets"] = _misses(row)
             row["final_learned_per_seed"] = [r["final_learned"] for r in per_seed]
