@@ -1,6 +1,8 @@
 """Distances between the robots of a team over a trajectory, and the summary metrics of
-demonstrations (spec §4): the one home of the minimum inter-robot distance and of the
-close-pair count, used by the dataset metadata and by the evaluation (:mod:`lemurs.studies.metrics`).
+demonstrations (spec §4): the one home of the minimum inter-robot distance, of the
+close-pair count, of the final distance to the goals and of the test loss against the expert
+(:func:`trajectory_loss`), used by the dataset metadata, the closed-loop validation of
+training and the evaluation (:mod:`lemurs.studies.metrics`).
 
 Pairs are the unordered robot pairs ``i < j`` of a team; the pairwise work is chunked so
 that about ``max_elements`` pair distances exist at once, whatever the team size or horizon.
@@ -26,6 +28,32 @@ def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     if goal.shape != trajectory.shape[1:]:
         raise ValueError(f"goal must be [batch, robots, 4] = {list(trajectory.shape[1:])}, got {list(goal.shape)}")
     return trajectory, goal
+
+
+def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, include_start: bool = False) -> Tensor:
+    """Test loss of the learned rollout against the expert's, per trial (spec §4, paper Eq. (loss_function)).
+
+    ``ℓ = (1/K) Σ_{r=1}^{K} Σ_i ‖x_i(rT) − x̄_i(rT)‖²``, divided by ``n`` when ``per_robot``
+    (the paper's scalability plot normalises the test loss by the team size).
+
+    **Decision**: the average runs over the ``K`` predicted samples ``r = 1 … K``; the start
+    (``r = 0``) is shared by construction and adds zero error. ``include_start=True``
+    averages over all ``K + 1`` samples instead.
+
+    Shapes:
+        learned, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
+    """
+    if learned.dim() != 4 or learned.shape[-1] != STATE_DIM:
+        raise ValueError(f"learned must be [samples, trials, robots, 4], got {list(learned.shape)}")
+    if expert.shape != learned.shape:
+        raise ValueError(f"expert must have the learned trajectory's shape {list(learned.shape)}, got {list(expert.shape)}")
+    if learned.shape[0] < 2 and not include_start:
+        raise ValueError("trajectory_loss needs at least one step after the start (samples >= 2)")
+    error = (learned - expert).pow(2)
+    if not include_start:
+        error = error[1:]
+    loss = error.sum(dim=(2, 3)).mean(dim=0)
+    return loss / learned.shape[2] if per_robot else loss
 
 
 def final_goal_distance(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:

@@ -250,3 +250,39 @@ def test_closed_loop_bench_reports_the_policy_before_training_beside_it(tmp_path
     fresh = create_policy(**config)
     for a, b in zip(rebuilt.state_dict().values(), fresh.state_dict().values()):
         assert torch.equal(a, b)
+
+
+def test_closed_loop_tracking_loss_is_the_test_loss_against_the_expert():
+    """Hand check: the expert's own closed loop scores zero; a policy that stands still scores
+    the mean over the 10 s of the expert's squared distance from the start."""
+    from lemurs.head import create_policy
+    from lemurs.training.closed_loop import closed_loop_scores
+
+    policy = create_policy("self_attention", "fixed_swapping", robots=4)
+    task = policy.task_for(4)
+    state, goal = task.sample_evaluation_initial(3, torch.Generator().manual_seed(2))
+    expert = task.simulate_expert(state, goal, 20)
+    original = policy.rollout
+    try:
+        policy.rollout = lambda start, goal, steps, **_: start.unsqueeze(0).expand(steps + 1, *start.shape).clone()
+        distance, loss = closed_loop_scores(policy, 4, trials=3, seed=2, steps=20)
+        policy.rollout = lambda start, goal, steps, **_: task.simulate_expert(start, goal, steps)
+        _, zero = closed_loop_scores(policy, 4, trials=3, seed=2, steps=20)
+    finally:
+        policy.rollout = original
+    expected = (expert[1:] - state.unsqueeze(0)).pow(2).sum(dim=(2, 3)).mean(dim=0) / 4
+    torch.testing.assert_close(loss, expected)
+    torch.testing.assert_close(zero, torch.zeros(3))
+    torch.testing.assert_close(distance, (state[..., :2] - goal[..., :2]).norm(dim=-1).mean(dim=-1))
+
+
+def test_best_checkpoint_by_the_closed_loop_tracking_loss(tmp_path):
+    summary = fit(tiny(tmp_path, "--model.closed_loop_robots", "[4]", "--model.closed_loop_trials", "2",
+                       "--best_by", "closed_loop_tracking"))  # fmt: skip
+    import csv
+
+    rows = list(csv.DictReader((Path(summary["run_dir"]) / "metrics.csv").open()))
+    losses = [float(row["val_tracking_loss"]) for row in rows if row.get("val_tracking_loss")]
+    assert len(losses) == 2
+    assert summary["best_by"] == "val_tracking_loss"
+    assert summary["best_score"] == pytest.approx(min(losses))

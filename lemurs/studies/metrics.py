@@ -20,7 +20,7 @@ from typing import Any, Callable, Sequence
 import torch
 from torch import Tensor
 
-from lemurs.tasks.distances import closest_approach
+from lemurs.tasks.distances import closest_approach, trajectory_loss
 
 #: Default distance (m) below which two robots count as a close pair ("collision").
 #: The robots are points; 0.1 m is a safety margin of the order of a small robot's radius.
@@ -44,31 +44,6 @@ def _check_goal(trajectory: Tensor, goal: Tensor) -> None:
         raise ValueError(
             f"goal must be [trials, robots, 4] = {list(trajectory.shape[1:])}, got {list(goal.shape)}"
         )
-
-
-def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, include_start: bool = False) -> Tensor:
-    """Test loss of the learned rollout against the expert's, per trial (spec §4, paper Eq. (loss_function)).
-
-    ``ℓ = (1/K) Σ_{r=1}^{K} Σ_i ‖x_i(rT) − x̄_i(rT)‖²``, divided by ``n`` when ``per_robot``
-    (the paper's scalability plot normalises the test loss by the team size).
-
-    **Decision**: the average runs over the ``K`` predicted samples ``r = 1 … K``; the start
-    (``r = 0``) is shared by construction and adds zero error. ``include_start=True``
-    averages over all ``K + 1`` samples instead.
-
-    Shapes:
-        learned, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
-    """
-    _check_trajectory(learned, "learned")
-    if expert.shape != learned.shape:
-        raise ValueError(f"expert must have the learned trajectory's shape {list(learned.shape)}, got {list(expert.shape)}")
-    if learned.shape[0] < 2 and not include_start:
-        raise ValueError("trajectory_loss needs at least one step after the start (samples >= 2)")
-    error = (learned - expert).pow(2)
-    if not include_start:
-        error = error[1:]
-    loss = error.sum(dim=(2, 3)).mean(dim=0)
-    return loss / learned.shape[2] if per_robot else loss
 
 
 def shared_goal(goal: Tensor) -> bool:

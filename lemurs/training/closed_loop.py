@@ -2,7 +2,9 @@
 
 * :func:`closed_loop_distance` rolls a policy out under what the robots execute
   (``ṗ = v, v̇ = u``) from seeded evaluation starts and returns the final distance to the
-  goals: the validation metric that chooses the best checkpoint (``val_final_distance``).
+  goals: the validation metric that chooses the best checkpoint (``val_final_distance``);
+  :func:`closed_loop_scores` adds the test loss per robot against the expert from the same
+  starts over the same 10 s (``val_tracking_loss``, the other closed-loop choice).
 * :class:`ExpertRelabelling` rolls the current policy out from fresh starts, labels short
   windows from the states it visits with the task's expert (DAgger-style: the expert's own
   closed loop from each visited state), and keeps the latest ones for training.
@@ -16,38 +18,57 @@ import torch
 from torch import Tensor
 
 from lemurs.head import PortHamiltonianPolicy
-from lemurs.tasks.distances import final_goal_distance
+from lemurs.tasks.distances import final_goal_distance, trajectory_loss
 
 #: A visited state farther than this from every goal is not relabelled (a diverging rollout:
 #: the expert's windows from there would dominate the loss).
 RELABEL_MAX_DISTANCE = 20.0
 
 
-def closed_loop_distance(
+def closed_loop_scores(
     policy: PortHamiltonianPolicy, robots: int, trials: int = 10, seed: int = 0, steps: int | None = None
-) -> Tensor:
-    """Mean final distance to the goal per trial (``+inf`` where the rollout diverged).
+) -> tuple[Tensor, Tensor]:
+    """Per trial: the mean final distance to the goal and the test loss per robot against the
+    expert from the same start (``+inf`` both where the rollout diverged).
 
     The policy is rolled out with ``robots`` robots for ``steps`` steps (default the task's
     ``K``, 10 s) under ``torch.no_grad`` from ``task.sample_evaluation_initial`` with a
-    generator seeded by ``seed`` (the starts ``lemurs evaluate`` uses for the same seed).
+    generator seeded by ``seed`` (the starts ``lemurs evaluate`` uses for the same seed); the
+    loss is :func:`~lemurs.tasks.distances.trajectory_loss` (spec §4) against
+    ``task.simulate_expert`` from those starts.
 
     Shapes:
-        output: ``[trials]``
+        output: ``[trials]``, ``[trials]``
     """
     task = policy.task_for(robots)
     generator = torch.Generator().manual_seed(int(seed))
     state, goal = task.sample_evaluation_initial(trials, generator)
     parameter = next(policy.parameters())
     state, goal = state.to(parameter), goal.to(parameter)
+    steps = int(task.samples if steps is None else steps)
     was_training = policy.training
     policy.eval()
     with torch.no_grad():
-        trajectory = policy.rollout(state, goal, int(task.samples if steps is None else steps), dynamics="robots")
+        trajectory = policy.rollout(state, goal, steps, dynamics="robots")
+        expert = task.simulate_expert(state, goal, steps).to(trajectory)
     policy.train(was_training)
     distance, _ = final_goal_distance(trajectory, goal)
     finite = torch.isfinite(trajectory).all(dim=(0, 2, 3))
-    return torch.where(finite, distance, torch.full_like(distance, float("inf")))
+    diverged = torch.full_like(distance, float("inf"))
+    loss = trajectory_loss(torch.where(finite[None, :, None, None], trajectory, expert), expert)
+    return torch.where(finite, distance, diverged), torch.where(finite, loss, diverged)
+
+
+def closed_loop_distance(
+    policy: PortHamiltonianPolicy, robots: int, trials: int = 10, seed: int = 0, steps: int | None = None
+) -> Tensor:
+    """The first of :func:`closed_loop_scores`: mean final distance to the goal per trial
+    (``+inf`` where the rollout diverged).
+
+    Shapes:
+        output: ``[trials]``
+    """
+    return closed_loop_scores(policy, robots, trials, seed, steps)[0]
 
 
 class ExpertRelabelling:

@@ -54,7 +54,7 @@ __all__ = ["BEST_BY", "LINKED_DATA_KEYS", "LemursCLI"]
 #: Keys of the data module that are linked into the model (set once, under ``data.``).
 LINKED_DATA_KEYS = ("task", "robots", "variant", "step")
 #: ``--best_by``: the metric that chooses ``best.ckpt``.
-BEST_BY = {"closed_loop": "val_final_distance", "val_loss": "val_loss"}
+BEST_BY = {"closed_loop": "val_final_distance", "closed_loop_tracking": "val_tracking_loss", "val_loss": "val_loss"}
 
 
 
@@ -116,10 +116,11 @@ class LemursCLI(LightningCLI):
         )
         parser.add_argument(
             "--best_by",
-            type=Literal["closed_loop", "val_loss"],
+            type=Literal["closed_loop", "closed_loop_tracking", "val_loss"],
             default="closed_loop",
             help="what chooses checkpoints/best.ckpt: closed_loop (val_final_distance, the final distance to the "
-            "goals after 10 s under what the robots execute; needs model.closed_loop_robots) or val_loss",
+            "goals after 10 s under what the robots execute), closed_loop_tracking (val_tracking_loss, the test "
+            "loss per robot against the expert over those 10 s; both need model.closed_loop_robots) or val_loss",
         )
         for option, registry in (("--model.backbone", BACKBONES), ("--data.task", TASKS)):
             action = parser._option_string_actions.get(option)
@@ -178,9 +179,10 @@ class LemursCLI(LightningCLI):
                 module = LemursModule(**options)  # dry runs: nothing is generated, the seeded generator untouched
         except (ValueError, TypeError, UnknownNameError) as error:
             raise ConfigError(f"the model config cannot build a policy: {error}") from None
-        if (config.get("best_by") or "closed_loop") == "closed_loop" and not module.closed_loop_robots:
+        best_by = config.get("best_by") or "closed_loop"
+        if best_by.startswith("closed_loop") and not module.closed_loop_robots:
             raise ConfigError(
-                "--best_by closed_loop needs the closed-loop validation: set model.closed_loop_robots "
+                f"--best_by {best_by} needs the closed-loop validation: set model.closed_loop_robots "
                 "(e.g. [4, 12]) or choose --best_by val_loss"
             )
         mixed = data.get("mixed_robots") or []

@@ -21,7 +21,7 @@ from torch import Tensor
 from lemurs.head import create_policy
 from lemurs.compiled import check_training_loss
 from lemurs.losses import LOSSES, window_loss
-from lemurs.training.closed_loop import ExpertRelabelling, closed_loop_distance
+from lemurs.training.closed_loop import ExpertRelabelling, closed_loop_scores
 from lemurs.training.errors import TrainingDiverged
 
 __all__ = ["CLOSED_LOOP_SEED", "LemursModule", "module_keys"]
@@ -61,7 +61,9 @@ class LemursModule(pl.LightningModule):
             policy runs ``closed_loop_trials`` seeded 10 s rollouts under what the robots
             execute at each size, logged as ``val_final_distance_n{n}`` and, averaged over the
             sizes, ``val_final_distance`` (the best checkpoint's metric with
-            ``--best_by closed_loop``). ``None``: the training size; ``[]``: off.
+            ``--best_by closed_loop``), and the test loss per robot against the expert from the
+            same starts, ``val_tracking_loss_n{n}`` and ``val_tracking_loss``
+            (``--best_by closed_loop_tracking``). ``None``: the training size; ``[]``: off.
         closed_loop_trials: rollouts per size of that validation.
         relabel_every: every this many steps, roll the policy out and label windows from the
             states it visits with the expert (:class:`~lemurs.training.closed_loop.ExpertRelabelling`);
@@ -266,12 +268,15 @@ class LemursModule(pl.LightningModule):
             self.best_val_loss = min(self.best_val_loss, float(loss)) if self.best_val_loss is not None else float(loss)
         if not self.closed_loop_robots:
             return
-        means = []
+        distances, losses = [], []
         for robots in self.closed_loop_robots:
-            distance = closed_loop_distance(self.policy, robots, self.closed_loop_trials, seed=CLOSED_LOOP_SEED).mean()
-            self.log(f"val_final_distance_n{robots}", distance, on_step=False, on_epoch=True, sync_dist=True)
-            means.append(distance)
-        self.log("val_final_distance", torch.stack(means).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
+            distance, loss = closed_loop_scores(self.policy, robots, self.closed_loop_trials, seed=CLOSED_LOOP_SEED)
+            self.log(f"val_final_distance_n{robots}", distance.mean(), on_step=False, on_epoch=True, sync_dist=True)
+            self.log(f"val_tracking_loss_n{robots}", loss.mean(), on_step=False, on_epoch=True, sync_dist=True)
+            distances.append(distance.mean())
+            losses.append(loss.mean())
+        self.log("val_final_distance", torch.stack(distances).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
+        self.log("val_tracking_loss", torch.stack(losses).mean(), on_step=False, on_epoch=True, sync_dist=True)
 
     def test_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
         return self._evaluation_step(batch, "test")
