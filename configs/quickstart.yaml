@@ -1,25 +1,28 @@
 # Quickstart: LEMURS (self-attention) on fixed swapping with n = 4, sized for a 2-core CPU.
 #   lemurs fit --config configs/quickstart.yaml
 # Smaller batches (50 windows), a new batch every step and a 10x larger learning rate than the
-# paper protocol (configs/experiments/fixed_swapping-self_attention.yaml), 2 000 steps, a few
+# paper protocol (configs/experiments/fixed_swapping-self_attention.yaml), 750 steps, a few
 # minutes on a 2-core CPU. The recipe is the best combination measured in closed loop
-# (configs/sweeps/closed_loop_levers.yaml, closed_loop_own_gains.yaml, docs/results.md): the
-# matched head with its potential anchored at the goals and every robot's own learned spring to
-# its goal and damping, batches that mix teams of 8 and 16 robots into the n = 4
-# windows, and the best checkpoint chosen by the final distance to the goals after 10 s at
-# n = 4 and 12 (val_final_distance), not by the 5-sample window loss.
+# (configs/sweeps/closed_loop_levers.yaml, closed_loop_own_gains.yaml, closed_loop_tracking.yaml;
+# docs/results.md): the matched head with its potential anchored at the goals, every robot's own
+# learned spring to its goal and damping on top of a damping floor of 0.5, batches that mix teams
+# of 8 and 16 robots into the n = 4 windows, and the best checkpoint chosen every 50 steps by how
+# closely the executed 10 s closed loop follows the expert at n = 4 and 12 (val_tracking_loss),
+# not by the 5-sample window loss, nor by the final distance alone (the untrained own spring and
+# damping alone end nearer the goals than the expert does; that choice keeps the least-trained
+# checkpoint).
 seed_everything: 0
 run_root: runs
 run_name: null               # default fixed_swapping-self_attention-s0 (-2, -3, ... if taken)
 wandb_mode: null             # offline unless WANDB_MODE or --wandb_mode say otherwise
 wandb_project: lemurs
 checkpoint_every: 100
-best_by: closed_loop         # best.ckpt: the lowest val_final_distance
+best_by: closed_loop_tracking  # best.ckpt: the lowest val_tracking_loss
 trainer:
-  max_steps: 2000
+  max_steps: 750
   max_epochs: -1
   check_val_every_n_epoch: null
-  val_check_interval: 250
+  val_check_interval: 50
   log_every_n_steps: 1
   num_sanity_val_steps: 0
   inference_mode: false
@@ -32,6 +35,7 @@ model:
   structure: matched         # the executed closed loop is port-Hamiltonian (spec §3.1)
   anchor: deviation          # U = 0 and u = 0 with every robot on its goal
   own_gains: true            # every robot's own learned spring to its goal and damping
+  damping_floor: 0.5         # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
   j_form: null
   hops: 1
   dynamics: robots

@@ -209,10 +209,18 @@ def test_a_short_default_training_run_brings_the_robots_near_their_goals(tmp_pat
             "--trainer.enable_model_summary", "false",
         ]  # fmt: skip
     )
-    report = evaluate(Path(summary["run_dir"]) / "checkpoints" / "best.ckpt", robots=[4], trials=10, write=False, progress=False)
+    checkpoint = Path(summary["run_dir"]) / "checkpoints" / "best.ckpt"
+    report = evaluate(checkpoint, robots=[4], trials=10, write=False, progress=False)
     metrics = report["team_sizes"][0]["metrics"]
     assert metrics["diverged"]["mean"] == 0
     assert metrics["final_distance_learned"]["mean"] <= 0.5, metrics["final_distance_learned"]
+    # the head's own spring and damping alone reach the goals; what training adds is following
+    # the expert on the way: the test loss per robot must fall well below the untrained policy's
+    from lemurs.benchmarks.closed_loop import untrained_policy
+
+    untrained = evaluate(untrained_policy(checkpoint, 0), robots=[4], trials=10, write=False, progress=False)
+    before = untrained["team_sizes"][0]["metrics"]["loss_per_robot"]["mean"]
+    assert metrics["loss_per_robot"]["mean"] <= before / 2, (metrics["loss_per_robot"]["mean"], before)
 
 
 def test_closed_loop_bench_reports_the_policy_before_training_beside_it(tmp_path):

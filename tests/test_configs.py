@@ -146,11 +146,18 @@ def test_quickstart_is_self_attention_on_fixed_swapping_with_four_robots(capsys)
 def test_quickstart_ends_near_the_goals_in_closed_loop(tmp_path: Path) -> None:
     """The real quickstart (minutes on 2 CPU cores): run with ``pytest -m slow``.
 
-    Its best checkpoint is chosen by the closed-loop validation, the mean final distance to the
-    goals after 10 s at n = 4 and 12 (expert: about 0.065 m; measured 0.087 m for seed 0); the
-    window loss at that checkpoint is also well below the untrained one (measured 4.8× lower).
+    Its best checkpoint is chosen by the closed-loop validation, how closely the executed 10 s
+    closed loop follows the expert at n = 4 and 12 (``val_tracking_loss``; measured 0.40 for
+    seed 0, against about 2.2 for the untrained policy). Evaluated on other starts it ends near
+    the goals (measured 0.033 / 0.147 m at n = 4 / 12; expert 0.046 / 0.085 m), and its window
+    loss is well below the untrained one.
     """
     summary = fit(["--config", str(CONFIGS / "quickstart.yaml"), "--run_root", str(tmp_path), "--wandb_mode", "disabled"])
-    assert summary["status"] == "completed" and summary["best_by"] == "val_final_distance"
-    assert summary["best_score"] <= 0.2
+    assert summary["status"] == "completed" and summary["best_by"] == "val_tracking_loss"
+    assert summary["best_score"] <= 0.8
     assert summary["best_val_loss"] <= summary["untrained_val_loss"] / 3
+    from lemurs.studies.evaluate import evaluate
+
+    report = evaluate(Path(summary["run_dir"]) / "checkpoints" / "best.ckpt", robots=[4, 12], trials=10, write=False, progress=False)
+    final = [record["metrics"]["final_distance_learned"]["mean"] for record in report["team_sizes"]]
+    assert final[0] <= 0.1 and final[1] <= 0.3, final

@@ -2,11 +2,14 @@
 #   lemurs fit --config configs/base.yaml --config configs/experiments/time_varying_swapping-self_attention.yaml --seed_everything 0
 # (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
 # measured in closed loop (docs/results.md): the matched head with every robot's own learned
-# spring to its goal and damping (model.own_gains), trained at n = 4 alone, the best checkpoint
-# chosen by the final distance after 10 s at n = 4 and 12. Unlike the other two tasks, mixing
-# teams of 8 and 16 into every batch does not help here: trained at n = 4 alone the policies end
-# 0.15 / 0.26 / 1.35 m from the goals at n = 4 / 12 / 64 against 0.26 / 0.44 / 2.06 m mixed
-# (3 seeds each, configs/sweeps/closed_loop_tv_recipe.yaml, closed_loop_own_gains.yaml).
+# spring to its goal and damping (model.own_gains) over a damping floor of 0.5, trained at n = 4
+# alone, the best checkpoint chosen by how closely the executed 10 s closed loop follows the
+# expert at n = 4 and 12. Unlike the other two tasks, mixing teams of 8 and 16 into every batch
+# does not help here (configs/sweeps/closed_loop_tv_recipe.yaml, closed_loop_own_gains.yaml).
+# With the floor and that choice the policies end 0.060 / 0.109 / 0.66 m from the goals at
+# n = 4 / 12 / 64 (expert 0.046 / 0.085 / 0.36; 3 seeds, configs/sweeps/closed_loop_tracking.yaml),
+# against 0.15 / 0.26 / 1.35 m without the floor, chosen by the final distance.
+best_by: closed_loop_tracking  # best.ckpt: how closely the 10 s closed loop follows the expert
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
   val_check_interval: 500
@@ -20,6 +23,7 @@ model:
   structure: matched
   anchor: deviation
   own_gains: true           # every robot's own learned spring to its goal and damping
+  damping_floor: 0.5        # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
   closed_loop_robots: [4, 12]
 data:
   task: time_varying_swapping
