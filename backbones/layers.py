@@ -46,8 +46,11 @@ def softmax_last(scores: Tensor) -> Tensor:
     Over the tiny key axis of the attention (``|S_i|`` ≈ 3) this is 3–4× faster than
     ``torch.softmax`` forward and about 2× with its backward, at 400 and 10 000 egos (one
     thread). The maximum is detached: softmax does not depend on the shift. Every row needs
-    one finite score (the ego's own key always is).
+    one finite score (the ego's own key always is). Under ``torch.compile``, ``torch.softmax``
+    (Inductor fuses it and its backward whole).
     """
+    if torch.compiler.is_compiling():
+        return torch.softmax(scores, dim=-1)
     exponential = (scores - scores.detach().amax(dim=-1, keepdim=True)).exp()
     return exponential / exponential.sum(dim=-1, keepdim=True)
 

@@ -17,11 +17,17 @@ $lemurs sweep configs/sweeps/closed_loop_tv_recipe.yaml --sweep-dir sweeps/close
 $lemurs bench closed-loop --sweep sweeps/closed_loop_tv_recipe --json docs/results/closed_loop/time-varying-n4-only.json
 $lemurs sweep configs/sweeps/closed_loop_pairwise.yaml --sweep-dir sweeps/closed_loop_pairwise
 $lemurs bench closed-loop --sweep sweeps/closed_loop_pairwise --json docs/results/closed_loop/pairwise-energy.json
-# the examples: fixed swapping from the own-gains study, time-varying swapping from its n = 4 recipe
-# (flocking's example, trained without own gains, is kept from the earlier default recipe)
-.venv/bin/python scripts/export_pretrained.py outputs/pretrained-own-gains sweeps/closed_loop_own_gains
-.venv/bin/python scripts/export_pretrained.py outputs/pretrained-tv sweeps/closed_loop_tv_recipe
-cp outputs/pretrained-own-gains/fixed_swapping-self_attention.ckpt outputs/pretrained-tv/time_varying_swapping-self_attention.ckpt examples/pretrained/
+# the damping levers, the damping floor validated every 50 steps, and the checkpoint chosen by
+# the closed-loop tracking loss (the swapping default), each run beside its untrained policy
+for spec in closed_loop_tv_levers closed_loop_tv_damping closed_loop_fixed_damping closed_loop_fixed_floor closed_loop_tv_floor; do
+  $lemurs sweep configs/sweeps/$spec.yaml --sweep-dir sweeps/$spec
+done
+$lemurs sweep configs/sweeps/closed_loop_tracking.yaml --sweep-dir sweeps/closed_loop_tracking
+$lemurs bench closed-loop --sweep sweeps/closed_loop_tracking --untrained-too --json docs/results/closed_loop/floor-tracking.json
+# the examples: both swapping tasks from the tracking study (flocking's example, trained without
+# own gains, is kept from the earlier default recipe)
+.venv/bin/python scripts/export_pretrained.py outputs/pretrained-tracking sweeps/closed_loop_tracking
+cp outputs/pretrained-tracking/fixed_swapping-self_attention.ckpt outputs/pretrained-tracking/time_varying_swapping-self_attention.ckpt examples/pretrained/
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
 $lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-matched --overwrite
