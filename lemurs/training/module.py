@@ -276,7 +276,7 @@ class LemursModule(pl.LightningModule):
             distances.append(distance.mean())
             losses.append(loss.mean())
         self.log("val_final_distance", torch.stack(distances).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
-        self.log("val_tracking_loss", torch.stack(losses).mean(), on_step=False, on_epoch=True, sync_dist=True)
+        self.log("val_tracking_loss", torch.stack(losses).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
 
     def test_step(self, batch: Mapping[str, Tensor], batch_idx: int) -> Tensor:
         return self._evaluation_step(batch, "test")
