@@ -154,3 +154,11 @@ def test_policy_flow_and_parameter_gradients_unchanged(name, head, small_groups)
     torch.testing.assert_close(flow, reference_flow, rtol=1e-5, atol=1e-6)
     for gradient, reference in zip(gradients, reference_gradients):
         torch.testing.assert_close(gradient, reference, rtol=1e-4, atol=1e-6)
+
+
+def test_rollout_bench_times_grouped_and_ungrouped_alike(small_groups):
+    from lemurs.benchmarks.rollout import measure_case
+
+    row = measure_case("time_varying_swapping", 64, 3, 1, "self_attention", None, 1, 2, ungrouped_too=True)
+    assert row["finite"] and row["ungrouped_seconds"] > 0 and row["grouping_speedup"] > 0
+    assert row["grouping_speedup"] == pytest.approx(row["ungrouped_seconds"] / row["seconds"])

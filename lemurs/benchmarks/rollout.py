@@ -20,7 +20,7 @@ egos), with ``grouping_speedup`` = ungrouped / default.
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import Any, Callable
 
 from lemurs.bench import run_case
 
@@ -40,6 +40,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--ungrouped-too", action="store_true", help="also time eager without width groups, interleaved"
     )
     parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
+
+
+def _alternate(variants: dict[str, Callable[[], None]], repeats: int) -> dict[str, list[float]]:
+    """Wall seconds of each variant, the variants alternating ``repeats`` times (a busy
+    machine slows them alike)."""
+    import time
+
+    wall: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(repeats):
+        for name, run in variants.items():
+            begin = time.perf_counter()
+            run()
+            wall[name].append(time.perf_counter() - begin)
+    return wall
 
 
 def measure_case(
@@ -90,27 +104,17 @@ def measure_case(
         eager = create_policy(**{**policy.config, "task": task})
         eager.load_state_dict(policy.state_dict())
         eager.eval()
-        wall: dict[str, list[float]] = {"eager": [], "compiled": []}
-        for _ in range(repeats):
-            for name, which in (("eager", eager), ("compiled", policy)):
-                begin = time.perf_counter()
-                rollout(which)
-                wall[name].append(time.perf_counter() - begin)
+        wall = _alternate({"eager": lambda: rollout(eager), "compiled": rollout}, repeats)
         median, times = statistics.median(wall["compiled"]), wall["compiled"]
         extra.update(eager_seconds=statistics.median(wall["eager"]), speedup=statistics.median(wall["eager"]) / median)
     elif ungrouped_too and not compile:
         from lemurs import width_groups
 
-        wall = {"ungrouped": [], "grouped": []}
-        for _ in range(repeats):
-            for name in ("ungrouped", "grouped"):
-                begin = time.perf_counter()
-                if name == "ungrouped":
-                    with width_groups.disabled():
-                        rollout()
-                else:
-                    rollout()
-                wall[name].append(time.perf_counter() - begin)
+        def ungrouped_rollout() -> None:
+            with width_groups.disabled():
+                rollout()
+
+        wall = _alternate({"ungrouped": ungrouped_rollout, "grouped": rollout}, repeats)
         median, times = statistics.median(wall["grouped"]), wall["grouped"]
         ungrouped = statistics.median(wall["ungrouped"])
         extra.update(ungrouped_seconds=ungrouped, grouping_speedup=ungrouped / median)
