@@ -24,10 +24,11 @@ for spec in closed_loop_tv_levers closed_loop_tv_damping closed_loop_fixed_dampi
 done
 $lemurs sweep configs/sweeps/closed_loop_tracking.yaml --sweep-dir sweeps/closed_loop_tracking
 $lemurs bench closed-loop --sweep sweeps/closed_loop_tracking --untrained-too --json docs/results/closed_loop/floor-tracking.json
-# the examples: both swapping tasks from the tracking study (flocking's example, trained without
-# own gains, is kept from the earlier default recipe)
-.venv/bin/python scripts/export_pretrained.py outputs/pretrained-tracking sweeps/closed_loop_tracking
-cp outputs/pretrained-tracking/fixed_swapping-self_attention.ckpt outputs/pretrained-tracking/time_varying_swapping-self_attention.ckpt examples/pretrained/
+$lemurs sweep configs/sweeps/closed_loop_flocking_floor.yaml --sweep-dir sweeps/closed_loop_flocking_floor
+$lemurs bench closed-loop --sweep sweeps/closed_loop_flocking_floor --untrained-too --json docs/results/closed_loop/flocking-floor-tracking.json
+# the examples: the swapping tasks from the tracking study, flocking from its floor study
+.venv/bin/python scripts/export_pretrained.py outputs/pretrained-tracking sweeps/closed_loop_tracking sweeps/closed_loop_flocking_floor
+cp outputs/pretrained-tracking/*-self_attention.ckpt examples/pretrained/
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
 $lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-matched --overwrite

@@ -2,10 +2,14 @@
 #   lemurs fit --config configs/base.yaml --config configs/experiments/flocking-self_attention.yaml --seed_everything 0
 # (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
 # measured in closed loop (docs/results.md): the matched head (without the own gains of the
-# swapping configs: here they cost collision margin, min distance 0.06x the expert's at n = 12), teams of 8 and 16 robots mixed
-# into every batch, the best checkpoint chosen by the final distance after 10 s at n = 4 and 12.
+# swapping configs: here they cost collision margin, min distance 0.06x the expert's at n = 12)
+# over a damping floor of 0.5, teams of 8 and 16 robots mixed into every batch, the best
+# checkpoint chosen by how closely the executed 10 s closed loop follows the expert at n = 4 and
+# 12 (configs/sweeps/closed_loop_flocking_floor.yaml: the closest approach 0.73-0.87x the
+# expert's at n = 4 / 12 / 64, against 0.47-0.58x chosen by the final distance without the floor).
 # The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
 # adding --data.mixed_robots '[]'.
+best_by: closed_loop_tracking  # best.ckpt: how closely the 10 s closed loop follows the expert
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
   val_check_interval: 500
@@ -19,6 +23,7 @@ model:
   structure: matched
   anchor: deviation
   own_gains: false          # measured: on flocking the own spring costs collision margin
+  damping_floor: 0.5        # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
   closed_loop_robots: [4, 12]
 data:
   task: flocking
