@@ -137,8 +137,8 @@ def test_metrics_of_a_policy_at_rest_against_hand_worked_values(monkeypatch: pyt
     (0, 0.5), (3, 3) and then the goals. Per step the squared errors are 0.25 + 1 and 1 + 4, so the loss
     is (1.25 + 5) / 2 steps / 2 robots = 1.5625; learned final distances 1 and 2 (mean 1.5, max 2,
     not within 0.2 m); the expert ends on the goals; the learned pair stays 5 m apart, the expert's
-    comes to √(3² + 1²) = √10 m; H stays 0, so every step is non-increasing and the final/start ratio is
-    undefined; v = 0 and (J − R)∇H = 0, so the matching residual is 0.
+    comes to √(3² + 1²) = √10 m; H stays 0, so every step is non-increasing (and dH/dt = 0) and the
+    final/start ratio is undefined; v = 0 and (J − R)∇H = 0, so the matching residual is 0.
     """
     policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=2)
     with torch.no_grad():
@@ -163,6 +163,7 @@ def test_metrics_of_a_policy_at_rest_against_hand_worked_values(monkeypatch: pyt
     assert trials["min_distance_expert"] == [pytest.approx(math.sqrt(10))]
     assert trials["close_pairs_learned"] == [0.0] and trials["close_pairs_expert"] == [0.0]
     assert trials["energy_nonincreasing"] == [1.0] and trials["energy_final_ratio"] == [None]
+    assert trials["energy_rate_nonpositive"] == [1.0]
     assert trials["matching_residual"] == [0.0] and trials["diverged"] == [0.0]
 
 

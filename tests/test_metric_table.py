@@ -19,7 +19,7 @@ NAMES = [
     "loss_per_robot", "final_distance_learned", "final_distance_expert", "final_distance_max_learned",
     "final_distance_max_expert", "goal_reached_learned", "goal_reached_expert", "min_distance_learned",
     "min_distance_expert", "close_pairs_learned", "close_pairs_expert", "energy_nonincreasing",
-    "energy_final_ratio", "matching_residual", "diverged",
+    "energy_rate_nonpositive", "energy_final_ratio", "matching_residual", "diverged",
 ]  # fmt: skip
 COLUMNS = [
     ("loss / n", "loss_per_robot", "float"),
@@ -32,12 +32,14 @@ COLUMNS = [
     ("close pairs learned", "close_pairs_learned", "count"),
     ("close pairs expert", "close_pairs_expert", "count"),
     ("H non-increasing", "energy_nonincreasing", "percent"),
+    ("dH/dt ≤ 0", "energy_rate_nonpositive", "percent"),
     ("matching residual [m/s]", "matching_residual", "float"),
     ("diverged", "diverged", "diverged"),
 ]
 AGGREGATED = [
     "loss_per_robot", "final_distance_learned", "final_distance_expert", "goal_reached_learned",
     "min_distance_learned", "close_pairs_learned", "energy_nonincreasing",
+    "energy_rate_nonpositive",
 ]  # fmt: skip
 
 

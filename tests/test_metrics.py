@@ -10,8 +10,11 @@ import torch
 from lemurs.studies.metrics import (
     along_trajectory,
     energy_nonincreasing_fraction,
+    energy_rate_nonpositive_fraction,
+    executed_energy_rate,
     goal_reached,
     policy_energy,
+    policy_energy_rate,
     policy_matching_error,
     proximity,
     resolve_goal_reference,
@@ -205,6 +208,76 @@ def test_policy_energy_and_matching_along_a_rollout() -> None:
     assert math.isnan(energy[3, 1].item()) and math.isfinite(energy[3, 0].item())
     with pytest.raises(ValueError, match="stride"):
         policy_matching_error(policy, trajectory, goal, stride=0)
+
+
+@pytest.mark.parametrize("structure", ["matched", "paper"])
+def test_executed_energy_rate_is_the_derivative_of_h_along_v_u(structure: str) -> None:
+    """Against a central finite difference of H along ẋ = [v, u] (float64)."""
+    import lemurs
+
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "time_varying_swapping", robots=6, structure=structure).double().eval()
+    state, goal = policy.task.sample_evaluation_initial(3, torch.Generator().manual_seed(2))
+    state, goal = state.double(), goal.double()
+    state[..., 2:] = torch.randn(state[..., 2:].shape, generator=torch.Generator().manual_seed(3), dtype=torch.float64)
+    with torch.no_grad():
+        executed = torch.cat([state[..., 2:], policy.control(state, goal)], dim=-1)
+        h = 1e-6
+        difference = (policy.energy(state + h * executed, goal) - policy.energy(state - h * executed, goal)) / (2 * h)
+        rate = executed_energy_rate(policy, state, goal)
+    assert torch.allclose(rate[:, 0], difference, rtol=1e-5, atol=1e-8)
+    assert (rate[:, 1] >= rate[:, 0].abs()).all()
+    if structure == "matched":  # −vᵀ R_vv v ≤ 0 (spec §3.1)
+        assert (rate[:, 0] <= 1e-10 * rate[:, 1]).all()
+
+
+def test_energy_rate_nonpositive_fraction_by_hand() -> None:
+    # trial 0: rates -1, 0, +1e-7 (scale 1, allowed by 1e-6), +1 -> 3/4; trial 1: -2, nan, -1, -1 -> 3/4
+    rate = torch.tensor(
+        [[[-1.0, 1.0], [-2.0, 2.0]], [[0.0, 1.0], [float("nan"), 1.0]], [[1e-7, 1.0], [-1.0, 1.0]], [[1.0, 1.0], [-1.0, 3.0]]],
+        dtype=torch.float64,
+    )
+    assert energy_rate_nonpositive_fraction(rate, tolerance=1e-6).tolist() == pytest.approx([0.75, 0.75])
+    assert energy_rate_nonpositive_fraction(rate, tolerance=0.0).tolist() == pytest.approx([0.5, 0.75])
+    with pytest.raises(ValueError, match="samples, trials, 2"):
+        energy_rate_nonpositive_fraction(torch.ones(3, 2))
+
+
+def test_policy_energy_rate_along_a_rollout_at_the_matching_samples() -> None:
+    import lemurs
+
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4).eval()
+    state, goal = policy.task.sample_evaluation_initial(2, torch.Generator().manual_seed(1))
+    with torch.no_grad():
+        trajectory = policy.rollout(state, goal, 6)
+    rate = policy_energy_rate(policy, trajectory, goal, stride=4)
+    direct = torch.stack([executed_energy_rate(policy, trajectory[t], goal) for t in (0, 4, 6)]).detach()
+    assert rate.shape == (3, 2, 2) and torch.allclose(rate, direct, rtol=1e-5, atol=1e-7)
+
+
+def test_the_first_euler_step_from_rest_raises_h_by_half_t_squared_u_squared() -> None:
+    """Why H rises on the first executed steps although dH/dt ≤ 0: from v = 0 the Euler step keeps
+    p and sets v = T u, so with H = ½‖v‖² + U(p) it adds exactly ½ T² ‖u‖² (spec §3.1), a rise
+    that shrinks as T² while dH/dt = −vᵀ R_vv v = 0 there."""
+    import lemurs
+
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4, own_gains=True, damping_floor=0.5)
+    policy = policy.double().eval()
+    state, goal = policy.task.sample_evaluation_initial(3, torch.Generator().manual_seed(1))
+    state, goal = state.double(), goal.double()
+    rises = []
+    for step in (0.04, 0.02):
+        with torch.no_grad():
+            trajectory = policy.rollout(state, goal, 1, step=step, dynamics="robots")
+            energy = policy_energy(policy, trajectory, goal)
+            control = policy.control(state, goal)
+        expected = 0.5 * step**2 * control.pow(2).sum(dim=(1, 2))
+        assert torch.allclose(energy[1] - energy[0], expected, rtol=1e-9)
+        assert (expected > 0).all()
+        rises.append(energy[1] - energy[0])
+    assert torch.allclose(rises[0] / rises[1], torch.full((3,), 4.0, dtype=torch.float64))
 
 
 def test_along_trajectory_chunks_the_samples() -> None:

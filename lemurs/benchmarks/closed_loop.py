@@ -11,8 +11,10 @@ under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` si
   release's learned flow: 0.069 / 0.037 / 0.045 m at n = 4 / 12 / 64, ``release_m``);
 - ``min_distance_ratio``: the learned rollout's minimum inter-robot distance over the
   expert's; target ≥ 0.5;
-- ``h_nonincreasing``: fraction of executed steps along which H does not rise; target ≥ 0.99
-  for the matched head;
+- ``h_nonincreasing``: fraction of executed Euler steps along which H does not rise; target
+  ≥ 0.99 for the matched head;
+- ``dhdt_nonpositive``: fraction of the sampled executed states (every 5th) at which the
+  continuous-time ``dH/dt = ∇H · [v, u]`` is ≤ 0, what the matched head guarantees;
 - ``diverged``: diverged trials over all trials; target 0;
 - ``loss_per_robot``: the test loss per robot (spec §4: the squared state error against the
   expert from the same start, averaged over the 10 s) — how closely the robots follow the
@@ -91,6 +93,7 @@ def evaluate_run(checkpoint: Any, robots: list[int], trials: int, seed: int) -> 
             "min_learned": metric["min_distance_learned"],
             "min_expert": metric["min_distance_expert"],
             "h_nonincreasing": metric["energy_nonincreasing"],
+            "dhdt_nonpositive": metric.get("energy_rate_nonpositive"),
             "loss_per_robot": metric["loss_per_robot"],
             "diverged": round((diverged["mean"] or 0.0) * diverged["total"]),
             "trials": diverged["total"],
@@ -169,6 +172,7 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             min_learned, min_expert = _mean([r["min_learned"] for r in per_seed]), _mean([r["min_expert"] for r in per_seed])
             row["min_distance_ratio"] = min_learned / min_expert if min_learned is not None and min_expert else None
             row["h_nonincreasing"] = _mean([r["h_nonincreasing"] for r in per_seed])
+            row["dhdt_nonpositive"] = _mean([r["dhdt_nonpositive"] for r in per_seed])
             row["diverged"] = sum(r["diverged"] for r in per_seed)
             loss = _mean([r["loss_per_robot"] for r in per_seed])
             row["loss_per_robot"] = loss

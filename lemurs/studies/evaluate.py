@@ -97,6 +97,7 @@ from lemurs.studies.metrics import (
     DEFAULT_GOAL_TOLERANCE,
     GOAL_REFERENCES,
     policy_energy,
+    policy_energy_rate,
     policy_matching_error,
     resolve_goal_reference,
     summarise,
@@ -109,7 +110,7 @@ DEFAULT_ROBOTS = (4, 8, 16, 32, 64)
 DEFAULT_PLOT_ROBOTS = (4, 12)
 REPORT_JSON = "evaluation.json"
 REPORT_MARKDOWN = "evaluation.md"
-#: The matching residual is evaluated at every MATCHING_STRIDE-th sample (and the last).
+#: The matching residual and dH/dt are evaluated at every MATCHING_STRIDE-th sample (and the last).
 MATCHING_STRIDE = 5
 
 @dataclass
@@ -237,8 +238,10 @@ def evaluate_team_size(
     reference = resolve_goal_reference(goal_reference, goal)
     energy = policy_energy(policy, learned, goal)
     matching_index, matching = policy_matching_error(policy, learned, goal, stride=matching_stride)
+    energy_rate = policy_energy_rate(policy, learned, goal, stride=matching_stride)
     rollouts = TeamRollouts(
-        learned, expert, goal, energy, matching, collision_distance, goal_tolerance, reference, energy_tolerance
+        learned, expert, goal, energy, matching, collision_distance, goal_tolerance, reference, energy_tolerance,
+        energy_rate,
     )
     per_trial = metric_table.per_trial(rollouts)
     nan = torch.full((trials,), float("nan"))

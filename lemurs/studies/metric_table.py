@@ -19,6 +19,7 @@ from torch import Tensor
 
 from lemurs.studies.metrics import (
     energy_nonincreasing_fraction,
+    energy_rate_nonpositive_fraction,
     goal_reached,
     proximity,
     trajectory_loss,
@@ -35,7 +36,9 @@ class TeamRollouts:
 
     Shapes:
         learned, expert: ``[steps + 1, trials, n, 4]``; goal: ``[trials, n, 4]``;
-        energy: ``[steps + 1, trials]``; matching: ``[S, trials, n]``
+        energy: ``[steps + 1, trials]``; matching: ``[S, trials, n]``;
+        energy_rate: ``[S, trials, 2]`` (dH/dt along what the robots execute and its scale,
+        :func:`~lemurs.studies.metrics.policy_energy_rate`), at the samples of ``matching``
     """
 
     learned: Tensor
@@ -47,6 +50,7 @@ class TeamRollouts:
     goal_tolerance: float
     goal_reference: str  # resolved: "robot" or "centroid"
     energy_tolerance: float
+    energy_rate: Tensor
 
     @cached_property
     def diverged(self) -> Tensor:
@@ -186,6 +190,15 @@ METRIC_TABLE: list[Metric] = [
         "fraction of steps with H_θ(t+1) ≤ H_θ(t) (relative tolerance energy_tolerance), learned rollout",
         lambda r: r.where_finite(energy_nonincreasing_fraction(r.energy, r.energy_tolerance)),
         "H non-increasing",
+        "percent",
+        aggregated=True,
+    ),
+    Metric(
+        "energy_rate_nonpositive",
+        "fraction of every 5th sample (and the last) with dH_θ/dt = ∇H_θ · [v, u] ≤ 0 in continuous time "
+        "(relative tolerance energy_tolerance of Σ_i |∂H_θ/∂x_i · ẋ_i|), learned rollout",
+        lambda r: r.where_finite(energy_rate_nonpositive_fraction(r.energy_rate, r.energy_tolerance)),
+        "dH/dt ≤ 0",
         "percent",
         aggregated=True,
     ),

@@ -204,6 +204,16 @@ def policy_energy(policy: Any, trajectory: Tensor, goal: Tensor, max_states: int
     return values[..., 0]
 
 
+def strided_samples(samples: int, stride: int) -> Tensor:
+    """Every ``stride``-th sample index and the last one, ``[S]``."""
+    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
+        raise ValueError(f"stride must be a positive integer, got {stride!r}")
+    index = torch.arange(0, samples, stride)
+    if samples and int(index[-1]) != samples - 1:
+        index = torch.cat([index, torch.tensor([samples - 1])])
+    return index
+
+
 def policy_matching_error(
     policy: Any, trajectory: Tensor, goal: Tensor, stride: int = 1, max_states: int = 1
 ) -> tuple[Tensor, Tensor]:
@@ -219,15 +229,54 @@ def policy_matching_error(
         trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``
         output: sample indices ``[S]`` and residuals ``[S, trials, robots]``
     """
-    if isinstance(stride, bool) or not isinstance(stride, int) or stride < 1:
-        raise ValueError(f"stride must be a positive integer, got {stride!r}")
-    samples, robots = trajectory.shape[0], trajectory.shape[2]
-    index = torch.arange(0, samples, stride)
-    if samples and int(index[-1]) != samples - 1:
-        index = torch.cat([index, torch.tensor([samples - 1])])
+    index = strided_samples(trajectory.shape[0], stride)
     with torch.no_grad():
-        values = along_trajectory(_finite_batches(policy.matching_error, robots), trajectory[index], goal, max_states)
+        values = along_trajectory(_finite_batches(policy.matching_error, trajectory.shape[2]), trajectory[index], goal, max_states)
     return index, values
+
+
+def executed_energy_rate(policy: Any, state: Tensor, goal: Tensor) -> Tensor:
+    """``dH_θ/dt = ∇H_θ · ẋ`` along what the robots execute, ``ẋ = [v, u]``, and its scale
+    ``Σ_i |∂H_θ/∂x_i · ẋ_i|`` (the size of the terms that cancel), per team.
+
+    With the matched head this is ``−vᵀ R_vv v ≤ 0`` (spec §3.1) in continuous time; with the
+    paper's head the matching residual makes it any sign.
+
+    Shapes:
+        state, goal: ``[B, n, 4]``; output: ``[B, 2]`` (rate, scale)
+    """
+    evaluation = policy.evaluate(state, goal)
+    executed = torch.cat([state[..., 2:], evaluation.flow[..., 2:]], dim=-1)
+    terms = (evaluation.gradient * executed).reshape(state.shape[0], -1)
+    return torch.stack([terms.sum(-1), terms.abs().sum(-1)], dim=-1)
+
+
+def policy_energy_rate(policy: Any, trajectory: Tensor, goal: Tensor, stride: int = 1, max_states: int = 1) -> Tensor:
+    """:func:`executed_energy_rate` at every ``stride``-th sample (and the last) of a rollout
+    (the samples of :func:`policy_matching_error`); NaN for non-finite states.
+
+    Shapes:
+        trajectory: ``[samples, trials, robots, 4]``; goal: ``[trials, robots, 4]``; output: ``[S, trials, 2]``
+    """
+    index = strided_samples(trajectory.shape[0], stride)
+    with torch.no_grad():
+        rate = _finite_batches(lambda state, goals: executed_energy_rate(policy, state, goals), 2)
+        return along_trajectory(rate, trajectory[index], goal, max_states)
+
+
+def energy_rate_nonpositive_fraction(rate: Tensor, tolerance: float = DEFAULT_ENERGY_TOLERANCE) -> Tensor:
+    """Fraction of the sampled states at which ``dH/dt ≤ tolerance · scale`` (a relative
+    allowance for the float32 round-off of the cancelling terms); non-finite counts as a rise.
+
+    Shapes:
+        rate: ``[S, trials, 2]`` from :func:`policy_energy_rate`; output: ``[trials]``
+    """
+    if rate.dim() != 3 or rate.shape[-1] != 2:
+        raise ValueError(f"rate must be [samples, trials, 2], got {list(rate.shape)}")
+    if not tolerance >= 0:
+        raise ValueError(f"energy tolerance must be non-negative, got {tolerance!r}")
+    nonpositive = rate[..., 0] <= tolerance * rate[..., 1]
+    return nonpositive.to(rate.dtype).mean(dim=0)
 
 
 def summarise(values: Tensor | Sequence[float]) -> dict[str, Any]:
