@@ -310,7 +310,14 @@ class SelfAttentionLayer(nn.Module):
 
     def forward(self, features: Tensor, mask: Tensor, masking: tuple[Tensor, Tensor] | None = None) -> Tensor:
         """Padding rows are not zeroed here (keys are masked, so they never reach real
-        tokens); :class:`SelfAttention` zeroes them once at the end."""
+        tokens); :class:`SelfAttention` zeroes them once at the end.
+
+        A set of lone egos (one slot, ``|S_i| = 1``) takes the same values without the map:
+        the softmax over one key is 1, so ``Y = γ(β(V))`` (most robots of a large sparse team
+        are alone, and :mod:`lemurs.width_groups` encodes them as such a set)."""
+        if features.shape[1] == 1:
+            value = F.linear(features, self.query_key_value.weight[2 * self.attention_features :])
+            return F.silu(self.output(F.silu(torch.sigmoid(value))))
         weights, value = self.attention(features, mask, masking)
         return F.silu(self.output(F.silu(token_products(weights, value))))
 

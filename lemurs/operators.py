@@ -13,27 +13,43 @@ import torch
 from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
+from lemurs.width_groups import GROUPS_KEY
 
 
 def laplacian_apply(factor: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
     """``L g`` for the block graph-Laplacian with edge weights ``Z = B Bᵀ`` (PSD).
 
     Each (ego e, member m) pair adds ``d = Z_em (g_e − g_m)`` to row e and ``−d`` to row m;
-    the self slot adds ``Z_ee g_e``.
+    the self slot adds ``Z_ee g_e``. Where the encoders ran by width groups
+    (:mod:`lemurs.width_groups`), each group is applied at its own width.
 
     Shapes:
         factor: ``[N, S, D, W]`` (``B`` per token); vector: ``[N, D]``; output ``[N, D]``
     """
+    groups = tokens._cache.get(GROUPS_KEY, (None, None))[0]
+    if groups is None:
+        return _laplacian_rows(factor, tokens.mask, tokens.member, vector, None)
+    result = vector.new_zeros(vector.shape)
+    for width, egos in groups:
+        part = _laplacian_rows(factor[egos, :width], tokens.mask[egos, :width], tokens.member[egos, :width], vector, egos)
+        result = result + part
+    return result
+
+
+def _laplacian_rows(factor: Tensor, mask: Tensor, member: Tensor, vector: Tensor, egos: Tensor | None) -> Tensor:
+    """The terms of :func:`laplacian_apply` from the egos ``egos`` (all where ``None``), ``[N, D]``."""
     dim = vector.shape[-1]
-    factor = factor * tokens.mask[..., None, None].to(factor.dtype)
-    difference = vector.unsqueeze(1) - vector[tokens.member]
-    is_self = torch.arange(tokens.num_slots, device=vector.device) == 0
-    direction = torch.where(is_self[None, :, None], vector.unsqueeze(1), difference)
+    factor = factor * mask[..., None, None].to(factor.dtype)
+    own = vector if egos is None else vector[egos]
+    difference = own.unsqueeze(1) - vector[member]
+    is_self = torch.arange(member.shape[1], device=vector.device) == 0
+    direction = torch.where(is_self[None, :, None], own.unsqueeze(1), difference)
     # Z v = B (Bᵀ v), per token, as broadcast products (tiny matrices: faster than bmm)
     projected = (factor * direction.unsqueeze(-1)).sum(-2)  # Bᵀ v
     z_times = (factor * projected.unsqueeze(-2)).sum(-1)
-    result = z_times.sum(1)
-    return result.index_add(0, tokens.member[:, 1:].reshape(-1), -z_times[:, 1:].reshape(-1, dim))
+    rows = z_times.sum(1)
+    result = rows if egos is None else vector.new_zeros(vector.shape).index_add(0, egos, rows)
+    return result.index_add(0, member[:, 1:].reshape(-1), -z_times[:, 1:].reshape(-1, dim))
 
 
 def skew_apply(block: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:

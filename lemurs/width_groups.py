@@ -31,7 +31,8 @@ from lemurs.backbones.base import TokenSet
 MIN_EGOS = 2048
 #: Groups are used only where they cut the padded token count by at least this factor.
 MIN_SAVING = 1.5
-_GROUPS_KEY = "width_groups"
+#: Key of the groups (and their order) in a token set's cache, once an encoder has used them.
+GROUPS_KEY = "width_groups"
 _enabled = True
 
 
@@ -90,7 +91,7 @@ def grouped_energies(
         return None
     rj, _ = policy.tokens_of_members(member_state, member_goal, mask, member, weight, batch, robots, with_energy=False)
     order = _order(groups)
-    rj._cache[_GROUPS_KEY] = (groups, order)
+    rj._cache[GROUPS_KEY] = (groups, order)
     energies = []
     for width, egos in groups:
         _, energy = policy.tokens_of_members(
@@ -110,11 +111,11 @@ def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
     """
     if not getattr(encoder, "per_ego", False):
         return encoder(tokens)
-    if _GROUPS_KEY not in tokens._cache:
+    if GROUPS_KEY not in tokens._cache:
         groups = width_groups(tokens.mask)
         order = None if groups is None else _order(groups)
-        tokens._cache[_GROUPS_KEY] = (groups, order)
-    groups, order = tokens._cache[_GROUPS_KEY]
+        tokens._cache[GROUPS_KEY] = (groups, order)
+    groups, order = tokens._cache[GROUPS_KEY]
     if groups is None:
         return encoder(tokens)
     slots = tokens.num_slots

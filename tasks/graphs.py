@@ -47,6 +47,9 @@ class Graph:
 
 #: Teams larger than this use the cell list in :func:`disk_pairs` (``method="auto"``).
 CELL_LIST_THRESHOLD = 64
+#: The cell list keeps a table of every cell while there are at most this many cells per robot
+#: (else it looks cells up in the sorted keys).
+DENSE_CELLS_PER_ROBOT = 16
 
 
 @lru_cache(maxsize=64)
@@ -170,8 +173,14 @@ def _disk_pairs_cells(positions: Tensor, radius: float) -> tuple[Tensor, Tensor,
     delta = torch.tensor([dy * width_x + dx for dx, dy in _HALF_STENCIL], device=device)
     stencil = len(_HALF_STENCIL)
     query = (key[egos][:, None] + delta[None, :]).reshape(-1)
-    start = torch.searchsorted(sorted_key, query, side="left")
-    count = torch.searchsorted(sorted_key, query, side="right") - start
+    cells = batch * width_x * width_y
+    if cells <= DENSE_CELLS_PER_ROBOT * nodes:  # a table of every cell: two gathers
+        cell_count = torch.bincount(key[key >= 0], minlength=cells)
+        cell_start = torch.cumsum(cell_count, 0) - cell_count + int((key < 0).sum())
+        start, count = cell_start[query], cell_count[query]
+    else:  # widely spread robots: look the cells up in the sorted keys
+        start = torch.searchsorted(sorted_key, query, side="left")
+        count = torch.searchsorted(sorted_key, query, side="right") - start
     total = int(count.sum())
     ego = egos.repeat_interleave(count.view(-1, stencil).sum(1), output_size=total)
     first = torch.cumsum(count, 0) - count

@@ -332,6 +332,24 @@ def test_gnnsa_attention_is_the_self_token_row_of_the_self_attention_layer():
     assert torch.allclose(self_token_attention(layer, rj.features, rj.mask), layer(rj.features, rj.mask)[:, 0], atol=1e-6)
 
 
+def test_a_lone_ego_encodes_as_with_a_masked_slot_beside_it():
+    """The one-slot shortcut of the attention layer against the masked attention over two slots."""
+    from lemurs.backbones.layers import SelfAttentionLayer
+
+    torch.manual_seed(0)
+    layer = SelfAttentionLayer(6, 8, 25).double()
+    alone = torch.randn(7, 1, 6, dtype=torch.float64, requires_grad=True)
+    padded = torch.cat([alone, torch.randn(7, 1, 6, dtype=torch.float64)], dim=1)
+    mask = torch.tensor([[True, False]] * 7)
+    shortcut, general = layer(alone, torch.ones(7, 1, dtype=torch.bool)), layer(padded, mask)[:, :1]
+    assert torch.allclose(shortcut, general, rtol=1e-12, atol=1e-14)
+    weights = torch.randn_like(shortcut)
+    first = torch.autograd.grad((shortcut * weights).sum(), [alone, *layer.parameters()])
+    second = torch.autograd.grad((general * weights).sum(), [alone, *layer.parameters()])
+    for a, b in zip(first, second):
+        assert torch.allclose(a, b, rtol=1e-10, atol=1e-12)
+
+
 def test_gnnsa_tie_roles_checks_its_arguments():
     from lemurs.backbones.gnnsa import GNNSA
 

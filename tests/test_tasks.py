@@ -265,7 +265,9 @@ def test_flocking_bump_weights_at_known_distances():
 
 @pytest.mark.parametrize("robots, batch", [(5, 7), (65, 3), (200, 4)])
 @pytest.mark.parametrize("radius", [1.2, 2.4])
-def test_cell_list_equals_brute_force(robots, batch, radius):
+@pytest.mark.parametrize("cells_per_robot", [0, 10**6], ids=["sorted-keys", "cell-table"])
+def test_cell_list_equals_brute_force(robots, batch, radius, cells_per_robot, monkeypatch):
+    monkeypatch.setattr(graphs, "DENSE_CELLS_PER_ROBOT", cells_per_robot)
     generator = torch.Generator().manual_seed(robots)
     spread = math.sqrt(robots) * 0.8
     positions = (torch.rand(batch, robots, 2, generator=generator) - 0.3) * spread
