@@ -128,8 +128,10 @@ def _disk_pairs_bruteforce(positions: Tensor, radius: float) -> tuple[Tensor, Te
     return team_offset + low[pair], team_offset + high[pair], torch.sqrt(squared.view(-1)[linear])
 
 
-#: Half of the 3 × 3 stencil: the own cell (pairs with neighbour > ego) and four forward cells.
-_HALF_STENCIL = ((0, 0), (1, 0), (-1, 1), (0, 1), (1, 1))
+#: Half of the 3 × 3 stencil as two runs of consecutive cells (dx from, dx to, dy): the own cell
+#: (pairs with neighbour > ego) and the next one in its row, and the three cells of the next row.
+#: Consecutive cells have consecutive keys, so each run is one range of the sorted robots.
+_HALF_STENCIL_RUNS = ((0, 1, 0), (-1, 1, 1))
 
 
 def _disk_pairs_cells(positions: Tensor, radius: float) -> tuple[Tensor, Tensor, Tensor]:
@@ -139,7 +141,8 @@ def _disk_pairs_cells(positions: Tensor, radius: float) -> tuple[Tensor, Tensor,
     closer than ``radius`` lies in the same or an adjacent cell despite rounding); cells
     are keyed by (team, cell y, cell x) into one int64 and the robots sorted by key. Every
     robot looks up its own cell and four forward neighbours (half of the 3 × 3 stencil, so
-    each pair of cells is visited once) with ``searchsorted``; the candidates are expanded
+    each pair of cells is visited once), as two runs of consecutive keys, with ``searchsorted``
+    (or a table of every cell where the grid is compact); the candidates are expanded
     with ``repeat_interleave`` and filtered by distance. No Python loop over robots: the
     cost grows with the robots per neighbourhood, not with n². Robots with non-finite
     positions get no neighbours (as in the brute force, where NaN distances fail the test).
@@ -170,17 +173,22 @@ def _disk_pairs_cells(positions: Tensor, radius: float) -> tuple[Tensor, Tensor,
     if not all_finite:
         key = torch.where(finite, key, torch.full_like(key, -1))  # never matched by a query (≥ 0)
     sorted_key, order = torch.sort(key, stable=True)
-    delta = torch.tensor([dy * width_x + dx for dx, dy in _HALF_STENCIL], device=device)
-    stencil = len(_HALF_STENCIL)
-    query = (key[egos][:, None] + delta[None, :]).reshape(-1)
+    first_cell = torch.tensor([dy * width_x + low for low, _, dy in _HALF_STENCIL_RUNS], device=device)
+    last_cell = torch.tensor([dy * width_x + high for _, high, dy in _HALF_STENCIL_RUNS], device=device)
+    stencil = len(_HALF_STENCIL_RUNS)
+    # the egos in key order, so that the lookups walk the sorted keys in order (cache-friendly)
+    listed = sorted_key >= 0
+    egos, own = (order, sorted_key[:, None]) if all_finite else (order[listed], sorted_key[listed][:, None])
+    low_query, high_query = (own + first_cell).reshape(-1), (own + last_cell).reshape(-1)
     cells = batch * width_x * width_y
     if cells <= DENSE_CELLS_PER_ROBOT * nodes:  # a table of every cell: two gathers
         cell_count = torch.bincount(key[key >= 0], minlength=cells)
         cell_start = torch.cumsum(cell_count, 0) - cell_count + int((key < 0).sum())
-        start, count = cell_start[query], cell_count[query]
-    else:  # widely spread robots: look the cells up in the sorted keys
-        start = torch.searchsorted(sorted_key, query, side="left")
-        count = torch.searchsorted(sorted_key, query, side="right") - start
+        start = cell_start[low_query]
+        count = cell_start[high_query] + cell_count[high_query] - start
+    else:  # widely spread robots: look the runs up in the sorted keys
+        start = torch.searchsorted(sorted_key, low_query, side="left")
+        count = torch.searchsorted(sorted_key, high_query, side="right") - start
     total = int(count.sum())
     ego = egos.repeat_interleave(count.view(-1, stencil).sum(1), output_size=total)
     first = torch.cumsum(count, 0) - count
