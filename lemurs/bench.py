@@ -29,6 +29,7 @@ SUITES: dict[str, str] = {
     "backbones": "lemurs.benchmarks.backbones",
     "evaluate": "lemurs.benchmarks.evaluate",
     "closed-loop": "lemurs.benchmarks.closed_loop",
+    "euler-energy": "lemurs.benchmarks.euler_energy",
 }
 
 

@@ -294,3 +294,42 @@ def test_best_checkpoint_by_the_closed_loop_tracking_loss(tmp_path):
     assert len(losses) == 2
     assert summary["best_by"] == "val_tracking_loss"
     assert summary["best_score"] == pytest.approx(min(losses))
+
+
+def test_euler_energy_bench_tells_the_euler_step_from_edge_changes():
+    """On a fixed graph every rise of H lies in the first second and shrinks 4× per halving of T
+    (the Euler step's T² term), while dH/dt ≤ 0 at every sampled state."""
+    from lemurs.benchmarks.euler_energy import measure
+    from lemurs.head import create_policy
+
+    torch.manual_seed(0)
+    policy = create_policy("self_attention", "fixed_swapping", robots=4, own_gains=True, damping_floor=0.5).eval()
+    coarse, fine = (measure(policy, 4, division, trials=2, seed=0) for division in (1, 2))
+    for row in (coarse, fine):
+        assert row["rising_steps_per_trial"] > 0 and row["rising_within_first_s"] == 1.0
+        assert row["rising_at_edge_changes"] == 0.0 and row["dhdt_nonpositive"] == 1.0
+    assert fine["step_s"] == pytest.approx(0.02)
+    assert 3.0 < coarse["largest_relative_rise"] / fine["largest_relative_rise"] < 5.0
+
+
+def test_edge_changes_by_hand():
+    """Flocking (range 1.2 m): two robots 2.0, 1.1, 1.0 then 1.3 m apart gain an edge, keep it, lose it."""
+    from lemurs.benchmarks.euler_energy import edge_changes
+
+    task = lemurs.create_task("flocking", robots=2)
+    gaps = [2.0, 1.1, 1.0, 1.3]
+    trajectory = torch.tensor([[[[0.0, 0.0, 0.0, 0.0], [gap, 0.0, 0.0, 0.0]]] for gap in gaps])  # [4, 1, 2, 4]
+    assert edge_changes(task, trajectory, chunk=2)[:, 0].tolist() == [True, False, True]
+    fixed = lemurs.create_task("fixed_swapping", robots=2)
+    assert not edge_changes(fixed, trajectory).any()
+
+
+def test_euler_energy_bench_writes_its_table(tmp_path, capsys):
+    from lemurs.bench import main
+    from lemurs.benchmarks.euler_energy import DEFAULT_CHECKPOINTS
+
+    out = tmp_path / "euler.json"
+    code = main(["euler-energy", "--checkpoints", DEFAULT_CHECKPOINTS[0], "--robots", "4", "--divisions", "1", "--trials", "1", "--json", str(out)])
+    assert code == 0 and "rising_at_edge_changes" in capsys.readouterr().out
+    (row,) = json.loads(out.read_text())["rows"]
+    assert row["task"] == "fixed_swapping" and row["division"] == 1 and 0.9 < row["h_nonincreasing"] < 1.0
