@@ -33,6 +33,7 @@ MIN_EGOS = 2048
 MIN_SAVING = 1.5
 #: Key of the groups (and their order) in a token set's cache, once an encoder has used them.
 GROUPS_KEY = "width_groups"
+_PERMUTED_KEY = "width_groups_permuted"
 _enabled = True
 
 
@@ -65,9 +66,33 @@ def width_groups(mask: Tensor) -> list[tuple[int, Tensor]] | None:
     return [(int(w), (width == w).nonzero().squeeze(1)) for w in present.nonzero().squeeze(1).tolist()]
 
 
-def _order(groups: list[tuple[int, Tensor]]) -> Tensor:
-    """The permutation that puts the groups' egos, concatenated, back in ego order."""
-    return torch.argsort(torch.cat([egos for _, egos in groups]))
+def _layout(groups: list[tuple[int, Tensor]]) -> tuple[Tensor, list[tuple[int, int, int]], Tensor]:
+    """The egos of all groups concatenated (``permutation``), each group's ``(width, start,
+    stop)`` in that order, and the permutation back to ego order."""
+    permutation = torch.cat([egos for _, egos in groups])
+    bounds, start = [], 0
+    for width, egos in groups:
+        bounds.append((width, start, start + int(egos.numel())))
+        start += int(egos.numel())
+    return permutation, bounds, torch.argsort(permutation)
+
+
+def _permuted(tokens: TokenSet) -> tuple[list[tuple[int, int, int]], Tensor, TokenSet] | None:
+    """The token set's groups, its egos put in group order (one gather per tensor, shared by
+    the encoders of one evaluation), and the order back; ``None`` without groups."""
+    if GROUPS_KEY not in tokens._cache:
+        groups = width_groups(tokens.mask)
+        tokens._cache[GROUPS_KEY] = (groups, None if groups is None else _layout(groups))
+    groups, layout = tokens._cache[GROUPS_KEY]
+    if groups is None:
+        return None
+    permutation, bounds, order = layout
+    if _PERMUTED_KEY not in tokens._cache:
+        tokens._cache[_PERMUTED_KEY] = TokenSet(
+            tokens.features[permutation], tokens.mask[permutation], tokens.member[permutation],
+            tokens.weight[permutation], tokens.batch_size, tokens.num_robots,
+        )  # fmt: skip
+    return bounds, order, tokens._cache[_PERMUTED_KEY]
 
 
 def grouped_energies(
@@ -90,14 +115,14 @@ def grouped_energies(
     if groups is None:
         return None
     rj, _ = policy.tokens_of_members(member_state, member_goal, mask, member, weight, batch, robots, with_energy=False)
-    order = _order(groups)
-    rj._cache[GROUPS_KEY] = (groups, order)
+    layout = _layout(groups)
+    rj._cache[GROUPS_KEY] = (groups, layout)
+    permutation, bounds, order = layout
+    members = [tensor[permutation] for tensor in (member_state, member_goal, mask, member, weight)]
     energies = []
-    for width, egos in groups:
-        _, energy = policy.tokens_of_members(
-            member_state[egos, :width], member_goal[egos, :width], mask[egos, :width], member[egos, :width],
-            weight[egos, :width], batch, robots,
-        )  # fmt: skip
+    for width, start, stop in bounds:
+        part = [tensor[start:stop, :width] for tensor in members]
+        _, energy = policy.tokens_of_members(*part, batch, robots)
         energies.append(policy.hamiltonian(energy))
     return rj, torch.cat(energies)[order]
 
@@ -111,19 +136,16 @@ def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
     """
     if not getattr(encoder, "per_ego", False):
         return encoder(tokens)
-    if GROUPS_KEY not in tokens._cache:
-        groups = width_groups(tokens.mask)
-        order = None if groups is None else _order(groups)
-        tokens._cache[GROUPS_KEY] = (groups, order)
-    groups, order = tokens._cache[GROUPS_KEY]
-    if groups is None:
+    permuted = _permuted(tokens)
+    if permuted is None:
         return encoder(tokens)
+    bounds, order, grouped = permuted
     slots = tokens.num_slots
     encoded = []
-    for width, egos in groups:
+    for width, start, stop in bounds:
         part = TokenSet(
-            tokens.features[egos, :width], tokens.mask[egos, :width], tokens.member[egos, :width],
-            tokens.weight[egos, :width], tokens.batch_size, tokens.num_robots,
+            grouped.features[start:stop, :width], grouped.mask[start:stop, :width], grouped.member[start:stop, :width],
+            grouped.weight[start:stop, :width], tokens.batch_size, tokens.num_robots,
         )  # fmt: skip
         encoded.append(nn.functional.pad(encoder(part), (0, 0, 0, slots - width)))
     return torch.cat(encoded)[order]
