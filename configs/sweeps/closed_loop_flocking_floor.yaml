@@ -18,4 +18,5 @@ overrides:
   model.own_gains: false
   model.damping_floor: 0.5
   best_by: closed_loop_tracking
+  data.mixed_robots: [8, 16]  # flocking's recipe (configs/experiments/flocking-self_attention.yaml)
 jobs: 2

@@ -20,4 +20,5 @@ overrides:
   model.damping_floor: 0.5
   model.energy_context: pairwise
   best_by: closed_loop_tracking
+  data.mixed_robots: [8, 16]  # flocking's recipe (configs/experiments/flocking-self_attention.yaml)
 jobs: 2

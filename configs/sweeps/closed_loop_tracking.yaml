@@ -4,7 +4,7 @@
 # by the final distance alone. With the floor, the final-distance choice picked step 50 of 500-750
 # on both tasks (closed_loop_fixed_floor.yaml, closed_loop_tv_floor.yaml): the policy closest to
 # its untrained own spring and damping, which alone end nearer the goals than the expert does.
-# Fixed swapping: the default recipe (teams of 8 and 16 mixed in), 750 steps; time-varying
+# Fixed swapping: the default recipe of then (teams of 8 and 16 mixed in, pinned here), 750 steps; time-varying
 # swapping: its n = 4 recipe, 500 steps; three seeds each:
 #
 #   lemurs sweep configs/sweeps/closed_loop_tracking.yaml
@@ -23,4 +23,5 @@ overrides:
   trainer.val_check_interval: 50
   model.damping_floor: 0.5
   best_by: closed_loop_tracking
+  data.mixed_robots: [8, 16]  # the time-varying runs override it with []
 jobs: 2
