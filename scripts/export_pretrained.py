@@ -1,18 +1,23 @@
 """Write the pretrained examples from sweeps: for every task, the completed run (of all the
 sweeps given) whose best checkpoint has the lowest closed-loop validation score
-(``best_score`` in its summary; the final distance to the goals after 10 s,
-``val_final_distance``) is saved, weights and policy config only, as
+(``best_score`` in its summary: the score its ``best_by`` chose the checkpoint by, the
+closed-loop tracking loss ``val_tracking_loss`` in the shipped configs) is saved, weights and policy config only, as
 ``DEST/{task}-{backbone}.ckpt`` with :func:`lemurs.checkpoints.save_policy` — among the runs that
 also track the expert over the first 0.4 s better than standing still at n = 4 and 12 (what
 ``tests/test_pretrained.py`` asks of an example).
 
     python scripts/export_pretrained.py examples/pretrained sweeps/closed_loop_cpu [more sweeps ...]
+    python scripts/export_pretrained.py --runs '*-mixedrobots8x16x32' examples/pretrained sweeps/closed_loop_large_teams
+
+``--runs GLOB`` keeps only the runs whose name matches (a sweep whose variants were chosen by
+different scores, say).
 """
 
 from __future__ import annotations
 
+import argparse
+import fnmatch
 import json
-import sys
 from pathlib import Path
 
 import torch
@@ -34,10 +39,12 @@ def tracks_expert(policy, sizes: tuple[int, ...] = (4, 12), steps: int = 10) -> 
     return True
 
 
-def export(sweep_dirs: list[Path], destination: Path) -> list[Path]:
+def export(sweep_dirs: list[Path], destination: Path, runs: str = "*") -> list[Path]:
     candidates: dict[tuple[str, str], list[tuple[float, Path, dict]]] = {}
     summaries = sorted(path for sweep_dir in sweep_dirs for path in (sweep_dir / "runs").glob("*/summary.json"))
     for summary_path in summaries:
+        if not fnmatch.fnmatch(summary_path.parent.name, runs):
+            continue
         summary = json.loads(summary_path.read_text())
         score = summary.get("best_score")
         if summary.get("status") != "completed" or score is None:
@@ -70,7 +77,10 @@ def export(sweep_dirs: list[Path], destination: Path) -> list[Path]:
 
 
 if __name__ == "__main__":
-    if len(sys.argv) < 3:
-        raise SystemExit(__doc__)
-    for path in export([Path(arg) for arg in sys.argv[2:]], Path(sys.argv[1])):
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("destination", type=Path)
+    parser.add_argument("sweeps", type=Path, nargs="+")
+    parser.add_argument("--runs", default="*", help="only the runs whose name matches this glob")
+    arguments = parser.parse_args()
+    for path in export(arguments.sweeps, arguments.destination, arguments.runs):
         print(f"wrote {path}")

@@ -26,12 +26,19 @@ $lemurs sweep configs/sweeps/closed_loop_tracking.yaml --sweep-dir sweeps/closed
 $lemurs bench closed-loop --sweep sweeps/closed_loop_tracking --untrained-too --json docs/results/closed_loop/floor-tracking.json
 $lemurs sweep configs/sweeps/closed_loop_flocking_floor.yaml --sweep-dir sweeps/closed_loop_flocking_floor
 $lemurs bench closed-loop --sweep sweeps/closed_loop_flocking_floor --untrained-too --json docs/results/closed_loop/flocking-floor-tracking.json
-# the examples: the swapping tasks from the tracking study, flocking from its floor study
+# teams of 32 in training and the choice at n = 64 (fixed swapping; the first is the default)
+$lemurs sweep configs/sweeps/closed_loop_large_teams.yaml --sweep-dir sweeps/closed_loop_large_teams
+$lemurs bench closed-loop --sweep sweeps/closed_loop_large_teams --json docs/results/closed_loop/large-teams.json
+# the examples: time-varying swapping from the tracking study, flocking from its floor study,
+# fixed swapping from the default recipe's runs in the large-team study
 .venv/bin/python scripts/export_pretrained.py outputs/pretrained-tracking sweeps/closed_loop_tracking sweeps/closed_loop_flocking_floor
+.venv/bin/python scripts/export_pretrained.py --runs '*-mixedrobots8x16x32' outputs/pretrained-large-teams sweeps/closed_loop_large_teams
 cp outputs/pretrained-tracking/*-self_attention.ckpt examples/pretrained/
+cp outputs/pretrained-large-teams/fixed_swapping-self_attention.ckpt examples/pretrained/
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
 $lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-matched --overwrite
+$lemurs evaluate --scalability sweeps/closed_loop_large_teams --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-default --overwrite
 $lemurs bench closed-loop --sweep sweeps/results_scalability --json docs/results/closed_loop/scalability-per-training-size.json
 # the committed artefacts: slim copies of the comparison runs, and the figures and tables
 .venv/bin/python scripts/slim_runs.py sweeps/results_comparison docs/results/comparison
