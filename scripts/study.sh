@@ -36,9 +36,10 @@ $lemurs bench closed-loop --sweep sweeps/closed_loop_large_teams --json docs/res
 cp outputs/pretrained-tracking/*-self_attention.ckpt examples/pretrained/
 cp outputs/pretrained-large-teams/fixed_swapping-self_attention.ckpt examples/pretrained/
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
-$lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability
-$lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-matched --overwrite
-$lemurs evaluate --scalability sweeps/closed_loop_large_teams --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-default --overwrite
+# seeds 0-2 of the five, as in docs/results.md (drop both --only for all of them)
+$lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability --only '*-s[012]-*'
+$lemurs evaluate --scalability sweeps/results_scalability --only '*-s[012]-*' --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-matched --overwrite
+$lemurs evaluate --scalability sweeps/closed_loop_large_teams --only '*-mixedrobots8x16x32' --robots 4 8 16 32 64 --trials 3 --out docs/results/scalability-default --overwrite
 $lemurs bench closed-loop --sweep sweeps/results_scalability --json docs/results/closed_loop/scalability-per-training-size.json
 # the committed artefacts: slim copies of the comparison runs, and the figures and tables
 .venv/bin/python scripts/slim_runs.py sweeps/results_comparison docs/results/comparison

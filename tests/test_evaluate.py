@@ -286,6 +286,12 @@ def test_scalability_over_a_sweep_directory(tmp_path: Path) -> None:
     again = scalability(sweep, robots=[4, 6], trials=2, horizon=0.4, progress=False)
     assert len(again["reused_evaluations"]) == 3  # same checkpoints and settings: not recomputed
     assert again["rows"] == [row for row in result["rows"] if row["robots"] != 7]
+    seed_zero = scalability(sweep, robots=[4, 6], trials=2, horizon=0.4, progress=False, only="*-s0-*")
+    assert sorted(run["name"] for run in seed_zero["runs"]) == [entries[0]["name"], entries[2]["name"]]
+    assert seed_zero["missing"] == {} and seed_zero["settings"]["only"] == "*-s0-*"
+    assert {(row["train_robots"], row["runs"]) for row in seed_zero["rows"]} == {(4, 1), (6, 1)}
+    with pytest.raises(EvaluationError, match="matches --only"):
+        scalability(sweep, robots=[4], trials=2, horizon=0.4, progress=False, only="*-s9-*")
 
 
 def test_cli_scalability_of_something_that_is_not_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

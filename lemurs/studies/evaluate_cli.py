@@ -44,6 +44,7 @@ def build_parser() -> VerbParser:
     parser.add_argument("--goal-reference", "--goal_reference", dest="goal_reference", choices=GOAL_REFERENCES, default="auto", help="goal of 'goal reached': each robot's, the team centroid's, or auto (centroid for a shared goal such as flocking's origin)")
     parser.add_argument("--checkpoint-name", "--checkpoint_name", dest="checkpoint_name", default="best", help="scalability: which checkpoint of each run (default best)")
     parser.add_argument("--force", action="store_true", help="scalability: re-evaluate runs that already have a matching evaluation")
+    parser.add_argument("--only", default=None, metavar="GLOB", help="scalability: only the runs whose name matches (as lemurs sweep --only)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     parser.add_argument("--no-progress", "--no_progress", dest="no_progress", action="store_true", help="no progress bar")
     return parser
@@ -81,6 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 goal_reference=args.goal_reference,
                 force=args.force,
                 progress=not args.no_progress,
+                only=args.only,
             )
             print(scalability_markdown(result))
             print(f"\nwrote {result['out']}/ (scalability.json, scalability.csv, scalability.md, scalability.png)")

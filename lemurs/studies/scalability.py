@@ -25,11 +25,13 @@ The sweeps of the paper's study are ``configs/sweeps/scalability.yaml`` (paper p
 
     lemurs sweep configs/sweeps/scalability_cpu.yaml
     lemurs evaluate --scalability sweeps/scalability_cpu
+    lemurs evaluate --scalability sweeps/scalability_cpu --only '*-s0-*'   # one seed's runs
 """
 
 from __future__ import annotations
 
 import csv
+import fnmatch
 import io
 import json
 import os
@@ -178,8 +180,12 @@ def scalability(
     goal_reference: str = "auto",
     force: bool = False,
     progress: bool = True,
+    only: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate every run of a sweep over ``robots`` and aggregate over seeds (module docstring).
+
+    ``only`` (a glob, as ``lemurs sweep --only``) keeps the runs whose name matches: one variant
+    of a sweep, or the seeds that were run; the others are left out, not listed as missing.
 
     Returns the contents of ``scalability.json``: ``settings``, ``runs`` (per-run results),
     ``rows`` (aggregated), ``missing`` (run name → why it has no result), ``out`` and ``files``.
@@ -193,6 +199,10 @@ def scalability(
     file_name = checkpoint_name if checkpoint_name.endswith(".ckpt") else f"{checkpoint_name}.ckpt"
     folder_name = "evaluation" if file_name == "best.ckpt" else f"evaluation-{Path(file_name).stem}"
     entries = _sweep_entries(sweep_dir)
+    if only is not None:
+        entries = [entry for entry in entries if fnmatch.fnmatchcase(str(entry.get("name") or ""), only)]
+        if not entries:
+            raise EvaluationError(f"no run of {str(sweep_dir)!r} matches --only {only!r}")
     out_dir = Path(out) if out is not None else sweep_dir / OUTPUT_DIR
     if out_dir.exists() and not out_dir.is_dir():
         raise EvaluationError(f"output folder {str(out_dir)!r} exists and is not a folder; pass another --out")
@@ -273,6 +283,7 @@ def scalability(
             "collision_distance_m": float(collision_distance),
             "goal_tolerance_m": float(goal_tolerance),
             "goal_reference": goal_reference,
+            "only": only,
         },
         "runs": runs,
         "rows": rows,
@@ -319,7 +330,8 @@ def format_markdown(result: dict[str, Any]) -> str:
         "",
         f"- test loss / n of each run's `{settings['checkpoint']}`, mean ± std over seeds (each run: the mean of "
         f"{settings['trials']} trials, evaluation seed {settings['seed']})",
-        f"- runs evaluated: {len(result['runs'])}; without a result: {len(result['missing'])}",
+        f"- runs evaluated: {len(result['runs'])}; without a result: {len(result['missing'])}"
+        + (f"; only the runs matching `{settings['only']}`" if settings.get("only") else ""),
         "",
     ]
     rows = result["rows"]
