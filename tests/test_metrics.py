@@ -186,14 +186,20 @@ def test_energy_nonincreasing_fraction_tolerance_and_nan() -> None:
         energy_nonincreasing_fraction(torch.ones(3))
 
 
-def test_policy_energy_and_matching_along_a_rollout() -> None:
+def short_rollout(task: str):
+    """An untrained 4-robot self-attention policy, 2 evaluation starts and 6 executed steps."""
     import lemurs
 
     torch.manual_seed(0)
-    policy = lemurs.create_policy("self_attention", "time_varying_swapping", robots=4).eval()
+    policy = lemurs.create_policy("self_attention", task, robots=4).eval()
     state, goal = policy.task.sample_evaluation_initial(2, torch.Generator().manual_seed(1))
     with torch.no_grad():
         trajectory = policy.rollout(state, goal, 6)
+    return policy, trajectory, goal
+
+
+def test_policy_energy_and_matching_along_a_rollout() -> None:
+    policy, trajectory, goal = short_rollout("time_varying_swapping")
     energy = policy_energy(policy, trajectory, goal, max_states=8)  # several chunks
     expected = torch.stack([policy.energy(trajectory[t], goal) for t in range(7)]).detach()
     assert torch.allclose(energy, expected, rtol=1e-5)
@@ -244,13 +250,7 @@ def test_energy_rate_nonpositive_fraction_by_hand() -> None:
 
 
 def test_policy_energy_rate_along_a_rollout_at_the_matching_samples() -> None:
-    import lemurs
-
-    torch.manual_seed(0)
-    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4).eval()
-    state, goal = policy.task.sample_evaluation_initial(2, torch.Generator().manual_seed(1))
-    with torch.no_grad():
-        trajectory = policy.rollout(state, goal, 6)
+    policy, trajectory, goal = short_rollout("fixed_swapping")
     rate = policy_energy_rate(policy, trajectory, goal, stride=4)
     direct = torch.stack([executed_energy_rate(policy, trajectory[t], goal) for t in (0, 4, 6)]).detach()
     assert rate.shape == (3, 2, 2) and torch.allclose(rate, direct, rtol=1e-5, atol=1e-7)
