@@ -6,9 +6,12 @@
 # over a damping floor of 0.5, teams of 8 and 16 robots mixed into every batch, the best
 # checkpoint chosen by how closely the executed 10 s closed loop follows the expert at n = 4 and
 # 12 (configs/sweeps/closed_loop_flocking_floor.yaml: the closest approach 0.73-0.87x the
-# expert's at n = 4 / 12 / 64, against 0.47-0.58x chosen by the final distance without the floor).
-# The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
-# adding --data.mixed_robots '[]'.
+# expert's at n = 4 / 12 / 64, against 0.47-0.58x chosen by the final distance without the floor),
+# and the pairwise energy context, which keeps H continuous as neighbours enter and leave the disk
+# (configs/sweeps/closed_loop_flocking_pairwise.yaml: H non-increasing on 98.6-99.1 % of the
+# executed steps against 86-98 %, test loss per robot 1.6-2.6x lower at n = 4 / 12 / 64).
+# The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes nor use the pairwise context;
+# compare like with like by adding --data.mixed_robots '[]' --model.energy_context neighbourhood.
 best_by: closed_loop_tracking  # best.ckpt: how closely the 10 s closed loop follows the expert
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
@@ -24,6 +27,7 @@ model:
   anchor: deviation
   own_gains: false          # measured: on flocking the own spring costs collision margin
   damping_floor: 0.5        # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
+  energy_context: pairwise  # H continuous across edge changes (measured: closed_loop_flocking_pairwise)
   closed_loop_robots: [4, 12]
 data:
   task: flocking

@@ -17,6 +17,7 @@ grid:
     data.robots: [4, 8, 16]
 overrides:
   data.mixed_robots: []      # one team size per run: the study's axis is the training n
+  model.energy_context: neighbourhood  # as measured (docs/results.md); flocking's config has since moved to pairwise
   trainer.max_steps: 300
   trainer.val_check_interval: 100
   trainer.enable_progress_bar: false
