@@ -43,7 +43,7 @@ def export(sweep_dirs: list[Path], destination: Path, runs: str = "*") -> list[P
     candidates: dict[tuple[str, str], list[tuple[float, Path, dict]]] = {}
     summaries = sorted(path for sweep_dir in sweep_dirs for path in (sweep_dir / "runs").glob("*/summary.json"))
     for summary_path in summaries:
-        if not fnmatch.fnmatch(summary_path.parent.name, runs):
+        if not fnmatch.fnmatchcase(summary_path.parent.name, runs):
             continue
         summary = json.loads(summary_path.read_text())
         score = summary.get("best_score")
