@@ -232,6 +232,15 @@ class PortHamiltonianPolicy(nn.Module):
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
 
+    def use_task(self, task: Task) -> None:
+        """Run on ``task`` from now on, same weights: the task with other options (its team
+        size and kind stay the policy's), e.g. flocking's ``evaluation_spread``."""
+        if type(task) is not type(self.task) or task.num_robots != self.task.num_robots:
+            raise ValueError(f"use_task needs a {self.task.name} task of {self.task.num_robots} robots, got {task!r}")
+        self.task = task
+        self._tasks = {task.num_robots: task}
+        self._neighbourhood_cache.clear()
+
     def task_for(self, robots: int) -> Task:
         """The policy's task with another team size (same graph rule, goals and step)."""
         if robots not in self._tasks:

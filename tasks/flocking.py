@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor
@@ -33,6 +33,12 @@ class FlockingTask(Task):
     Starts: positions U[0, 4)² per robot, velocities 0. Evaluation starts (the release,
     spec §2.4): positions N(0, 0.5²) per coordinate, velocities 0.
 
+    **Decision**: ``evaluation_spread`` chooses how those starts grow with the team.
+    ``release`` (default) keeps N(0, 0.5²) at every n, so every robot of a large team starts
+    within a metre or two of the others (at 1 024 robots a robot has ~770 neighbours within
+    r) — a crush, not a flock. ``density`` keeps the release's 4-robot density instead:
+    N(0, σ²) with σ = 0.5·sqrt(n / 4), the scale test for teams of hundreds or thousands.
+
     **Decision**: ``variant`` is accepted for a uniform interface; ``release`` and ``paper``
     give the same expert (the release implements the paper's flocking law).
 
@@ -54,9 +60,41 @@ class FlockingTask(Task):
     velocity_gain: ClassVar[float] = 0.8  # c2
     start_side: ClassVar[float] = 4.0
     evaluation_std: ClassVar[float] = 0.5
+    evaluation_spreads: ClassVar[tuple[str, ...]] = ("release", "density")
+    #: the team size whose density ``evaluation_spread="density"`` keeps
+    density_reference_robots: ClassVar[int] = 4
 
     desired_sigma: ClassVar[float] = sigma_norm_of_distance(1.0, 0.1)  # d_σ
     range_sigma: ClassVar[float] = sigma_norm_of_distance(1.2, 0.1)  # r_σ
+
+    def __init__(
+        self,
+        robots: int = 4,
+        variant: str = "release",
+        step: float = 0.04,
+        samples: int = 250,
+        evaluation_spread: str = "release",
+    ) -> None:
+        super().__init__(robots=robots, variant=variant, step=step, samples=samples)
+        spread = evaluation_spread.strip().lower() if isinstance(evaluation_spread, str) else evaluation_spread
+        if spread not in self.evaluation_spreads:
+            raise ValueError(
+                f"{self.name}: unknown evaluation_spread {evaluation_spread!r}; "
+                f"valid choices: {', '.join(self.evaluation_spreads)}"
+            )
+        self.evaluation_spread = spread
+
+    @property
+    def config(self) -> dict[str, Any]:
+        """The base options and ``evaluation_spread``."""
+        return {**super().config, "evaluation_spread": self.evaluation_spread}
+
+    @property
+    def evaluation_start_std(self) -> float:
+        """σ of the evaluation start positions: 0.5, or 0.5·sqrt(n / 4) with ``density``."""
+        if self.evaluation_spread == "density":
+            return self.evaluation_std * math.sqrt(self.num_robots / self.density_reference_robots)
+        return self.evaluation_std
 
     # -- the pieces of the law ----------------------------------------------------------
     def bump(self, s: Tensor) -> Tensor:
@@ -93,10 +131,11 @@ class FlockingTask(Task):
     def sample_evaluation_initial(
         self, batch: int, generator: torch.Generator | None = None
     ) -> tuple[Tensor, Tensor]:
-        """Positions N(0, 0.5²) per coordinate (the release's evaluation starts), velocities 0."""
+        """Positions N(0, σ²) per coordinate, velocities 0; σ = :attr:`evaluation_start_std`
+        (0.5, the release's evaluation starts, unless ``evaluation_spread="density"``)."""
         check_positive_int(batch, f"{self.name}: batch")
         state = torch.zeros(batch, self.num_robots, 4)
-        state[..., :2] = self.evaluation_std * torch.randn(batch, self.num_robots, 2, generator=generator)
+        state[..., :2] = self.evaluation_start_std * torch.randn(batch, self.num_robots, 2, generator=generator)
         return state, torch.zeros(batch, self.num_robots, 4)
 
     def graph(self, state: Tensor) -> Graph:

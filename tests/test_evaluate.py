@@ -204,6 +204,34 @@ def test_flocking_goal_is_the_centroid_at_the_origin() -> None:
     assert record["metrics"]["goal_reached_expert"]["mean"] == pytest.approx(sum(reached) / 2)
 
 
+def test_task_options_change_the_evaluation_starts_only_for_this_evaluation(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "flocking", robots=4)
+    spread = evaluate(
+        policy, robots=[16], trials=2, horizon=0.08, progress=False, write=False,
+        task_options={"evaluation_spread": "density"},
+    )
+    assert spread["task_config"]["evaluation_spread"] == "density"
+    assert policy.task.evaluation_spread == "release"  # the caller's policy keeps its task
+    release = evaluate(policy, robots=[16], trials=2, horizon=0.08, progress=False, write=False)
+    # the same seeded draws scaled by sqrt(16 / 4) = 2: robots start twice as far apart, and
+    # in 2 steps from rest (moving T² u) the closest pair stays about twice as far apart
+    closest_spread = spread["team_sizes"][0]["metrics"]["min_distance_expert"]["mean"]
+    closest_release = release["team_sizes"][0]["metrics"]["min_distance_expert"]["mean"]
+    assert 1.7 < closest_spread / closest_release < 2.3
+    with pytest.raises(EvaluationError, match="unknown task option.*spread.*valid options: .*evaluation_spread"):
+        evaluate(policy, robots=[4], trials=1, horizon=0.08, progress=False, write=False, task_options={"spread": 1})
+    with pytest.raises(EvaluationError, match="valid choices: release, density"):
+        evaluate(policy, robots=[4], trials=1, horizon=0.08, progress=False, write=False, task_options={"evaluation_spread": "wide"})
+    path = tmp_path / "flock" / "checkpoints" / "best.ckpt"
+    save_policy(policy, path, data_seed=0)
+    out = tmp_path / "spread"
+    assert main([str(path), "--robots", "8", "--trials", "1", "--horizon", "0.08", "--task-option", "evaluation_spread=density", "--out", str(out), "--no-progress"]) == 0
+    assert "evaluation_spread density" in (out / "evaluation.md").read_text()
+    assert main([str(path), "--task-option", "evaluation_spread", "--no-progress"]) == 2
+    assert "NAME=VALUE" in capsys.readouterr().err
+
+
 def test_task_mismatch_is_a_clear_error(checkpoint: Path, capsys: pytest.CaptureFixture) -> None:
     with pytest.raises(EvaluationError, match="trained on task 'fixed_swapping', not 'flocking'"):
         evaluate(checkpoint, task="flocking", write=False, progress=False)

@@ -64,7 +64,8 @@ def test_registered_tasks_and_attributes():
 def test_config_round_trip_and_with_robots(name):
     task = create_task(name, robots=6, variant="paper", step=0.02, samples=100)
     config = task.config
-    assert config == {"name": name, "robots": 6, "variant": "paper", "step": 0.02, "samples": 100}
+    given = {"name": name, "robots": 6, "variant": "paper", "step": 0.02, "samples": 100}
+    assert {key: config[key] for key in given} == given  # a task may add options of its own
     rebuilt = create_task(**config)
     assert type(rebuilt) is type(task) and rebuilt.config == config
     bigger = task.with_robots(12)
@@ -179,6 +180,27 @@ def test_flocking_starts():
     assert abs(evaluation[..., :2].std().item() - 0.5) < 0.02
     assert evaluation[..., :2].min() < 0.0  # Gaussian, not the training square
     assert torch.all(evaluation[..., 2:] == 0) and torch.all(evaluation_goal == 0)
+
+
+def test_flocking_density_spread_keeps_the_four_robot_density():
+    generator = torch.Generator().manual_seed(0)
+    release = create_task("flocking", robots=64)
+    assert release.config["evaluation_spread"] == "release"
+    state, _ = release.sample_evaluation_initial(100, generator)
+    assert abs(state[..., :2].std().item() - 0.5) < 0.02  # the release's starts do not grow with n
+    density = create_task("flocking", robots=64, evaluation_spread="density")
+    state, goal = density.sample_evaluation_initial(100, generator)
+    assert abs(state[..., :2].std().item() - 2.0) < 0.05  # 0.5 * sqrt(64 / 4)
+    assert torch.all(state[..., 2:] == 0) and torch.all(goal == 0)
+    # about 4 / (2π σ²) robots per m² at the centre for every n: σ² = n / 16
+    assert density.with_robots(1024).evaluation_start_std == pytest.approx(8.0)
+    assert density.with_robots(4).evaluation_start_std == pytest.approx(0.5)
+    assert create_task(**density.config).evaluation_spread == "density"
+    training, _ = density.sample_initial(10, torch.Generator().manual_seed(1))
+    reference, _ = release.sample_initial(10, torch.Generator().manual_seed(1))
+    assert torch.equal(training, reference)  # training starts are not affected
+    with pytest.raises(ValueError, match="unknown evaluation_spread 'wide'; valid choices: release, density"):
+        create_task("flocking", evaluation_spread="wide")
 
 
 @pytest.mark.parametrize("name", TASKS)

@@ -62,6 +62,7 @@ Python::
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import os
@@ -102,7 +103,7 @@ from lemurs.studies.metrics import (
     resolve_goal_reference,
     summarise,
 )
-from lemurs.tasks import TASKS, Task
+from lemurs.tasks import TASKS, Task, create_task
 from lemurs.tasks.distances import final_goal_distance
 from lemurs.tasks.redraw import finite_expert_rollouts
 
@@ -327,6 +328,7 @@ def evaluate(
     write: bool = True,
     strict: bool = False,
     overwrite: bool = False,
+    task_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Evaluate a checkpoint (or a policy) in closed loop over team sizes; see the module docstring.
 
@@ -349,6 +351,9 @@ def evaluate(
         strict: refuse (``EvaluationError``) a team size the policy cannot run instead of
             reporting it as skipped.
         overwrite: write into ``out`` (or the default folder) even if it holds an evaluation.
+        task_options: task options to change for this evaluation (the report's ``task_config``
+            holds the result), e.g. ``{"evaluation_spread": "density"}`` for flocking starts that
+            keep their density at every team size.
 
     Returns:
         the report (the contents of ``evaluation.json``).
@@ -362,6 +367,22 @@ def evaluate(
         checkpoint = resolve_checkpoint(checkpoint)
     policy, source, metadata = _load(checkpoint)
     _check_task(policy, task, source)
+    if task_options:
+        options = {**policy.task.config, **task_options}
+        unknown = sorted(set(options) - set(policy.task.config))
+        if unknown:
+            raise EvaluationError(
+                f"unknown task option(s) {', '.join(unknown)} for {policy.task.name}; "
+                f"valid options: {', '.join(k for k in policy.task.config if k not in ('name', 'robots'))}"
+            )
+        if options["robots"] != policy.task.num_robots:
+            raise EvaluationError("the team sizes are --robots, not a task option")
+        if source is None:
+            policy = copy.deepcopy(policy)  # the caller's policy keeps its task
+        try:
+            policy.use_task(create_task(**options))
+        except ValueError as error:
+            raise EvaluationError(str(error)) from error
     sizes = _check_sizes(default_team_sizes(policy, robots, DEFAULT_ROBOTS), "robots")
     plot_sizes = _check_sizes(default_team_sizes(policy, plot_robots, DEFAULT_PLOT_ROBOTS), "plot_robots") if (plots or gif) else []
     if strict:

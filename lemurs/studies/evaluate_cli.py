@@ -5,9 +5,10 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import torch
+import yaml
 
 from lemurs.checkpoints import CheckpointError
 from lemurs.registry import UnknownNameError
@@ -45,9 +46,25 @@ def build_parser() -> VerbParser:
     parser.add_argument("--checkpoint-name", "--checkpoint_name", dest="checkpoint_name", default="best", help="scalability: which checkpoint of each run (default best)")
     parser.add_argument("--force", action="store_true", help="scalability: re-evaluate runs that already have a matching evaluation")
     parser.add_argument("--only", default=None, metavar="GLOB", help="scalability: only the runs whose name matches (as lemurs sweep --only)")
+    parser.add_argument("--task-option", "--task_option", dest="task_options", action="append", default=[], metavar="NAME=VALUE", help="change a task option for this evaluation (repeatable), e.g. evaluation_spread=density: flocking starts that keep the 4-robot density at every n")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     parser.add_argument("--no-progress", "--no_progress", dest="no_progress", action="store_true", help="no progress bar")
     return parser
+
+
+def parse_task_options(items: Sequence[str]) -> dict[str, Any]:
+    """``["evaluation_spread=density", "step=0.02"]`` → ``{"evaluation_spread": "density", "step": 0.02}``
+    (values read as YAML scalars)."""
+    options: dict[str, Any] = {}
+    for item in items:
+        name, equals, value = item.partition("=")
+        if not equals or not name.strip():
+            raise EvaluationError(f"--task-option takes NAME=VALUE, got {item!r}")
+        try:
+            options[name.strip()] = yaml.safe_load(value) if value.strip() else value
+        except yaml.YAMLError as error:
+            raise EvaluationError(f"--task-option {item!r}: value is not a scalar ({error})") from error
+    return options
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -66,6 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.scalability:
             if args.checkpoint:
                 raise EvaluationError("pass either a checkpoint or --scalability SWEEP_DIR, not both")
+            if args.task_options:
+                raise EvaluationError("--task-option applies to one checkpoint, not to --scalability")
             from lemurs.studies.scalability import format_markdown as scalability_markdown
             from lemurs.studies.scalability import scalability
 
@@ -89,6 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0 if result["rows"] else 1
         if not args.checkpoint:
             raise EvaluationError("a checkpoint path is required (or --scalability SWEEP_DIR)")
+        task_options = parse_task_options(args.task_options)
         report = evaluate(
             args.checkpoint,
             robots=args.robots,
@@ -106,6 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress=not args.no_progress,
             strict=True,
             overwrite=args.overwrite,
+            task_options=task_options,
         )
     except (CheckpointError, EvaluationError, UnknownNameError, OSError, ValueError) as error:
         message = " ".join(str(error).split())

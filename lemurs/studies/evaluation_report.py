@@ -76,6 +76,11 @@ def format_markdown(report: dict[str, Any]) -> str:
         f"- close pairs: closer than {settings['collision_distance_m']:g} m; goal reached: within "
         f"{settings['goal_tolerance_m']:g} m (goal reference: {settings['goal_reference']})",
         "- cells: mean ± std over trials; (k/N) when only k of N trials are finite",
+    ]
+    task_options = {k: v for k, v in (report.get("task_config") or {}).items() if k not in ("name", "robots")}
+    if task_options:
+        lines.append("- task options: " + ", ".join(f"{k} {v}" for k, v in task_options.items()))
+    lines += [
         "",
         format_table(evaluation_rows(report)),
         "",
