@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import warnings
 from pathlib import Path
 
 import pytest
@@ -230,6 +231,27 @@ def test_task_options_change_the_evaluation_starts_only_for_this_evaluation(tmp_
     assert "evaluation_spread density" in (out / "evaluation.md").read_text()
     assert main([str(path), "--task-option", "evaluation_spread", "--no-progress"]) == 2
     assert "NAME=VALUE" in capsys.readouterr().err
+
+
+def test_crowded_starts_are_counted_and_warned_of() -> None:
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "flocking", robots=4)
+    task = policy.task_for(100)
+    state, _ = task.sample_evaluation_initial(2, torch.Generator().manual_seed(0))
+    distance = torch.cdist(state[..., :2], state[..., :2])
+    brute_force = ((distance < 1.2).sum().item() - 200) / 200  # every ordered pair in range, self excluded
+    assert lemurs.studies.evaluate.start_neighbours(task, state) == pytest.approx(brute_force)
+    assert brute_force > 64  # N(0, 0.5²) starts: about 3/4 of the team in range
+    with pytest.warns(UserWarning, match=r"n = 100: each robot starts with \d+ neighbours.*evaluation_spread=density"):
+        crowded = evaluate_team_size(policy, 100, trials=2, steps=1)
+    assert crowded.record["start_neighbours"] == pytest.approx(brute_force, abs=1e-3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # σ = 2.5 m: about 6 neighbours, no warning
+        spread = evaluate(
+            policy, robots=[100], trials=2, horizon=0.04, progress=False, write=False,
+            task_options={"evaluation_spread": "density"},
+        )
+    assert spread["team_sizes"][0]["start_neighbours"] < 10
 
 
 def test_task_mismatch_is_a_clear_error(checkpoint: Path, capsys: pytest.CaptureFixture) -> None:

@@ -19,7 +19,8 @@ under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` si
 - ``loss_per_robot``: the test loss per robot (spec §4: the squared state error against the
   expert from the same start, averaged over the 10 s) — how closely the robots follow the
   demonstrations, beside where they end up;
-- ``loss_n_over_train_n``: test loss per robot at n over that at the training size;
+- ``loss_n_over_train_n``: test loss per robot at n over that at the smallest team size
+  evaluated (n = 4 by default, whatever the run trained on: the target's reference);
   target ≤ 10 at n = 64.
 
 ``--untrained-too`` adds, for every run, the same policy before training (its config, weights
@@ -148,12 +149,12 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             groups.setdefault(key, []).append((int(entry.get("seed", 0)), result))
     rows = []
     for (variant, task, backbone), seeds in groups.items():
-        train_n = {int(r) for _, result in seeds for r in result}
+        evaluated_n = {int(r) for _, result in seeds for r in result}
         for robots in args.robots:
             per_seed = [result[robots] for _, result in seeds if robots in result]
             if not per_seed:
                 continue
-            smallest = min(train_n)
+            smallest = min(evaluated_n)
             base_loss = _mean([result[smallest]["loss_per_robot"] for _, result in seeds if smallest in result])
             row: dict[str, Any] = {
                 "variant": variant,

@@ -67,6 +67,7 @@ import json
 import math
 import os
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -176,6 +177,16 @@ def expert_rollouts(task: Task, trials: int, steps: int, seed: int) -> tuple[Ten
     return state, goal, expert
 
 
+#: Mean neighbours per robot at the start above which an evaluation warns of its cost.
+CROWDED_START_NEIGHBOURS = 64
+
+
+def start_neighbours(task: Task, state: Tensor) -> float:
+    """Mean number of neighbours per robot (self excluded) in the graph of ``state`` ``[B, n, 4]``."""
+    graph = task.graph(state)
+    return graph.edge_index.shape[1] / graph.num_nodes - 1.0
+
+
 def evaluate_team_size(
     policy: PortHamiltonianPolicy,
     robots: int,
@@ -222,6 +233,20 @@ def evaluate_team_size(
     state, goal, expert = expert_rollouts(task, trials, steps, seed)
     timing["expert"] = time.perf_counter() - start
 
+    neighbours = start_neighbours(task, state)
+    if neighbours > CROWDED_START_NEIGHBOURS:
+        hint = (
+            f"; --task-option evaluation_spread=density keeps the {task.name} starts' 4-robot density"
+            if "density" in getattr(task, "evaluation_spreads", ())
+            else ""
+        )
+        warnings.warn(
+            f"n = {robots}: each robot starts with {neighbours:.0f} neighbours on average (the graph of the "
+            f"evaluation starts), so the learned rollout's neighbourhoods are that large: time and memory grow "
+            f"with n·|S_i|² for attention backbones{hint}",
+            stacklevel=2,
+        )
+
     phase("learned")
     start = time.perf_counter()
     was_training = policy.training
@@ -252,6 +277,7 @@ def evaluate_team_size(
         "status": "evaluated",
         "reason": None,
         "goal_reference": reference,
+        "start_neighbours": round(neighbours, 3),
         "metrics": {name: summarise(values) for name, values in per_trial.items()},
         "trials": {name: [finite_or_none(v) for v in values.tolist()] for name, values in per_trial.items()},
         "timing_s": {name: round(value, 4) for name, value in timing.items()},
