@@ -37,7 +37,7 @@ from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
 from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding, paper_energy_tokens, squash_tokens
-from lemurs.neighbourhood import expand_hops, live_edge_weights, padded_neighbourhoods, relative_from_members
+from lemurs.neighbourhood import expand_hops, gather_rows, live_edge_weights, padded_neighbourhoods, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
 from lemurs.vector_field import ClosedLoop, Evaluation
@@ -283,13 +283,13 @@ class PortHamiltonianPolicy(nn.Module):
         self._check_state(state, goal)
         member, mask, weight = self.neighbourhoods(state)
         flat_state, flat_goal = state.reshape(-1, STATE), goal.reshape(-1, STATE)
-        member_state = flat_state[member]
+        member_state = gather_rows(flat_state, member)
         task = self.task_for(state.shape[1])
         if task.time_varying and self.hops == 1:
             # A_ij as the function of the positions it is (the graph itself is built detached), so
             # ∇H includes the derivative through the edge weights of backbones that read them
             weight = live_edge_weights(task, member_state, mask, weight)
-        return member_state, flat_goal[member], mask, member, weight, state.shape[0], state.shape[1]
+        return member_state, gather_rows(flat_goal, member), mask, member, weight, state.shape[0], state.shape[1]
 
     def ego_energies(self, state: Tensor, goal: Tensor) -> tuple[TokenSet, Tensor]:
         """R/J tokens and every ego's ``H^(i)``, ``[N]`` (large teams: by width groups)."""

@@ -10,6 +10,16 @@ from lemurs.backbones.base import TokenSet
 from lemurs.tasks.graphs import Graph
 
 
+def gather_rows(source: Tensor, index: Tensor) -> Tensor:
+    """``source[index]`` for a long ``index`` of any shape, by ``index_select`` (2–3× faster than
+    advanced indexing on the CPU, and its backward is an ``index_add_``).
+
+    Shapes:
+        source: ``[M, *F]``; index: ``[*I]`` → ``[*I, *F]``
+    """
+    return source.index_select(0, index.reshape(-1)).view(*index.shape, *source.shape[1:])
+
+
 def padded_neighbourhoods(graph: Graph) -> tuple[Tensor, Tensor, Tensor]:
     """One-hop neighbourhoods ``S_i = {i} ∪ N_i`` as padded slots, self first.
 
@@ -84,7 +94,7 @@ def relative_states(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor) -
         output: ``[N, S, 4]`` (padding zero)
     """
     flat = state.reshape(-1, state.shape[-1])
-    return relative_from_members(flat[member], goal.reshape(-1, goal.shape[-1])[:, None], mask)
+    return relative_from_members(gather_rows(flat, member), goal.reshape(-1, goal.shape[-1])[:, None], mask)
 
 
 def relative_from_members(member_state: Tensor, member_goal: Tensor, mask: Tensor) -> Tensor:

@@ -13,6 +13,7 @@ import torch
 from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
+from lemurs.neighbourhood import gather_rows
 from lemurs.width_groups import GROUPS_KEY
 
 
@@ -40,8 +41,8 @@ def _laplacian_rows(factor: Tensor, mask: Tensor, member: Tensor, vector: Tensor
     """The terms of :func:`laplacian_apply` from the egos ``egos`` (all where ``None``), ``[N, D]``."""
     dim = vector.shape[-1]
     factor = factor * mask[..., None, None].to(factor.dtype)
-    own = vector if egos is None else vector[egos]
-    difference = own.unsqueeze(1) - vector[member]
+    own = vector if egos is None else vector.index_select(0, egos)
+    difference = own.unsqueeze(1) - gather_rows(vector, member)
     is_self = torch.arange(member.shape[1], device=vector.device) == 0
     direction = torch.where(is_self[None, :, None], own.unsqueeze(1), difference)
     # Z v = B (Bᵀ v), per token, as broadcast products (tiny matrices: faster than bmm)
@@ -61,7 +62,7 @@ def skew_apply(block: Tensor, tokens: TokenSet, vector: Tensor) -> Tensor:
     """
     dim = vector.shape[-1]
     block = block * tokens.mask[..., None, None].to(block.dtype)
-    forward = (block * vector[tokens.member].unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
+    forward = (block * gather_rows(vector, tokens.member).unsqueeze(-2)).sum((-1, 1))  # Σ_s Z_es g_m
     backward = (block * vector[:, None, :, None]).sum(-2)  # Z_esᵀ g_e
     return forward.index_add(0, tokens.member.reshape(-1), -backward.reshape(-1, dim))
 

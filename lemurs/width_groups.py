@@ -89,8 +89,9 @@ def _permuted(tokens: TokenSet) -> tuple[list[tuple[int, int, int]], Tensor, Tok
     permutation, bounds, order = layout
     if _PERMUTED_KEY not in tokens._cache:
         tokens._cache[_PERMUTED_KEY] = TokenSet(
-            tokens.features[permutation], tokens.mask[permutation], tokens.member[permutation],
-            tokens.weight[permutation], tokens.batch_size, tokens.num_robots,
+            tokens.features.index_select(0, permutation), tokens.mask.index_select(0, permutation),
+            tokens.member.index_select(0, permutation), tokens.weight.index_select(0, permutation),
+            tokens.batch_size, tokens.num_robots,
         )  # fmt: skip
     return bounds, order, tokens._cache[_PERMUTED_KEY]
 
@@ -118,13 +119,13 @@ def grouped_energies(
     layout = _layout(groups)
     rj._cache[GROUPS_KEY] = (groups, layout)
     permutation, bounds, order = layout
-    members = [tensor[permutation] for tensor in (member_state, member_goal, mask, member, weight)]
+    members = [tensor.index_select(0, permutation) for tensor in (member_state, member_goal, mask, member, weight)]
     energies = []
     for width, start, stop in bounds:
         part = [tensor[start:stop, :width] for tensor in members]
         _, energy = policy.tokens_of_members(*part, batch, robots)
         energies.append(policy.hamiltonian(energy))
-    return rj, torch.cat(energies)[order]
+    return rj, torch.cat(energies).index_select(0, order)
 
 
 def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
@@ -148,4 +149,4 @@ def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
             grouped.weight[start:stop, :width], tokens.batch_size, tokens.num_robots,
         )  # fmt: skip
         encoded.append(nn.functional.pad(encoder(part), (0, 0, 0, slots - width)))
-    return torch.cat(encoded)[order]
+    return torch.cat(encoded).index_select(0, order)
