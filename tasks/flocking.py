@@ -37,7 +37,8 @@ class FlockingTask(Task):
     ``release`` (default) keeps N(0, 0.5²) at every n, so every robot of a large team starts
     within a metre or two of the others (at 1 024 robots a robot has ~770 neighbours within
     r) — a crush, not a flock. ``density`` keeps the release's 4-robot density instead:
-    N(0, σ²) with σ = 0.5·sqrt(n / 4), the scale test for teams of hundreds or thousands.
+    N(0, σ²) with σ = 0.5·sqrt(n / 4), about 6 neighbours per robot at every n: a scale test
+    for teams of hundreds (at 1 024 robots the expert's own flock still packs and bursts).
 
     **Decision**: ``variant`` is accepted for a uniform interface; ``release`` and ``paper``
     give the same expert (the release implements the paper's flocking law).
