@@ -6,8 +6,9 @@
 # (configs/sweeps/closed_loop_levers.yaml, closed_loop_own_gains.yaml, closed_loop_tracking.yaml;
 # docs/results.md): the matched head with its potential anchored at the goals, every robot's own
 # learned spring to its goal and damping on top of a damping floor of 0.5, batches that mix teams
-# of 8, 16 and 32 robots into the n = 4 windows (closed_loop_large_teams.yaml: with 32 the robots
-# end nearer the goals at n = 12 and 64 and follow the expert closer at 64), and the best
+# of 8, 16, 32 and 64 robots into the n = 4 windows (closed_loop_large_teams.yaml,
+# closed_loop_larger_teams.yaml: each larger team brings the robots nearer the goals at n = 12 and
+# 64 and the test loss per robot at 64 nearer that at 4: 57x, 17x, 5.4x), and the best
 # checkpoint chosen every 50 steps by how closely the executed 10 s closed loop follows the
 # expert at n = 4 and 12 (val_tracking_loss), not by the 5-sample window loss, nor by the final
 # distance alone (the untrained own spring and damping alone end nearer the goals than the expert
@@ -60,5 +61,5 @@ data:
   resample_every: 1          # a new random batch of windows every step
   eval_windows: 200
   eval_seed: 1234
-  mixed_robots: [8, 16, 32]  # teams of 8, 16 and 32 robots in every training batch
+  mixed_robots: [8, 16, 32, 64]  # teams of 8, 16, 32 and 64 robots in every training batch
   cache_dir: null

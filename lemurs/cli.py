@@ -20,6 +20,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "fit": ("lemurs.training:cli_main", "train a policy (LightningCLI; --help for every option)"),
     "validate": ("lemurs.training:cli_main", "validate a checkpoint on the evaluation windows"),
     "test": ("lemurs.training:cli_main", "test a checkpoint on the evaluation windows"),
+    "finetune": ("lemurs.training.finetune:main", "tune a trained policy on its own 10 s closed loop (distance to the goals, pair hinge)"),
     "evaluate": ("lemurs.studies.evaluate_cli:main", "closed-loop evaluation of a checkpoint over team sizes (or --scalability SWEEP_DIR)"),
     "sweep": ("lemurs.studies.sweep.cli:main", "run a grid of tasks x backbones x seeds x overrides"),
     "compare": ("lemurs.studies.compare:main", "learning curves and tables from a sweep directory"),

@@ -2,8 +2,9 @@
 #   lemurs fit --config configs/base.yaml --config configs/experiments/fixed_swapping-self_attention.yaml --seed_everything 0
 # (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
 # measured in closed loop (docs/results.md): the matched head with every robot's own learned
-# spring to its goal and damping (model.own_gains) over a damping floor of 0.5, teams of 8, 16
-# and 32 robots mixed into every batch (configs/sweeps/closed_loop_large_teams.yaml), the best
+# spring to its goal and damping (model.own_gains) over a damping floor of 0.5, teams of 8, 16,
+# 32 and 64 robots mixed into every batch (configs/sweeps/closed_loop_large_teams.yaml,
+# closed_loop_larger_teams.yaml), the best
 # checkpoint chosen by how closely the executed 10 s closed loop follows the expert at n = 4 and
 # 12 (configs/sweeps/closed_loop_tracking.yaml).
 # The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
@@ -35,4 +36,4 @@ data:
   window_stride: null
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
-  mixed_robots: [8, 16, 32]  # measured: configs/sweeps/closed_loop_large_teams.yaml
+  mixed_robots: [8, 16, 32, 64]  # measured: configs/sweeps/closed_loop_larger_teams.yaml

@@ -5,6 +5,9 @@
   goals: the validation metric that chooses the best checkpoint (``val_final_distance``);
   :func:`closed_loop_scores` adds the test loss per robot against the expert from the same
   starts over the same 10 s (``val_tracking_loss``, the other closed-loop choice).
+* :func:`closed_loop_objective` scores a rollout by where it ends and how close its robots
+  come: what ``lemurs finetune`` (:mod:`lemurs.training.finetune`) backpropagates through the
+  whole 10 s.
 * :class:`ExpertRelabelling` rolls the current policy out from fresh starts, labels short
   windows from the states it visits with the task's expert (DAgger-style: the expert's own
   closed loop from each visited state), and keeps the latest ones for training.
@@ -23,6 +26,36 @@ from lemurs.tasks.distances import final_goal_distance, trajectory_loss
 #: A visited state farther than this from every goal is not relabelled (a diverging rollout:
 #: the expert's windows from there would dominate the loss).
 RELABEL_MAX_DISTANCE = 20.0
+#: Pairs closer than this [m] are penalised by :func:`closed_loop_objective` (the fixed-swapping
+#: expert itself comes to 0.08 / 0.03 m at n = 4 / 12, so a larger margin holds robots back).
+DEFAULT_SAFE_DISTANCE = 0.05
+#: Added to the squared pair distances of :func:`closed_loop_objective` [m²].
+PAIR_SMOOTHING = 1e-9
+
+
+def closed_loop_objective(
+    trajectory: Tensor, goal: Tensor, tail: int, safe_distance: float = DEFAULT_SAFE_DISTANCE, collision_weight: float = 10.0
+) -> tuple[Tensor, Tensor, Tensor]:
+    """``reach + w · collide`` of a rollout, and its two terms.
+
+    ``reach = mean over the last `tail` samples, trials and robots of ‖p_i(t) − p̄_i‖²`` and
+    ``collide = mean over samples and trials of Σ_{i≠j} max(0, d_safe − ‖p_i(t) − p_j(t)‖)²``
+    (every ordered pair, dense over the team: meant for training sizes).
+
+    Shapes:
+        trajectory: ``[K + 1, B, n, 4]``; goal: ``[B, n, 4]``; outputs: scalars
+    """
+    position = trajectory[..., :2]
+    reach = (position[-tail:] - goal[..., :2]).pow(2).sum(-1).mean()
+    robots = position.shape[-2]
+    offset = position.unsqueeze(-2) - position.unsqueeze(-3)  # [K + 1, B, n, n, 2]
+    apart = ~torch.eye(robots, dtype=torch.bool, device=position.device)
+    # smoothed by 1e-9 m² so that the slope stays finite where two robots (or a robot and
+    # itself, masked) coincide
+    distance = (offset.pow(2).sum(-1) + PAIR_SMOOTHING).sqrt()
+    hinge = torch.relu(safe_distance - distance) * apart
+    collide = hinge.pow(2).sum((-1, -2)).mean()
+    return reach + collision_weight * collide, reach, collide
 
 
 def closed_loop_scores(
