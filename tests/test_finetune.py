@@ -104,3 +104,32 @@ def test_finetune_stops_on_a_non_finite_objective_and_writes_nothing(tmp_path, c
     assert main([str(start), "--out", str(out), "--steps", "1", "--trials", "2", "--robots", "4"]) == 2
     assert "nothing was written" in capsys.readouterr().err
     assert not out.exists()
+
+
+class _SquaredEnergy:
+    """A stand-in policy whose H is the sum of the squared state entries (hand-checkable)."""
+
+    def energy(self, state: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return state.pow(2).sum((1, 2))
+
+
+def test_energy_rises_against_hand_values() -> None:
+    from lemurs.training.closed_loop import energy_rises
+
+    # one trial, one robot: H = 4, 9, 9, 1 along the samples (x = 2, 3, 3, 1 in one entry)
+    trajectory = torch.zeros(4, 1, 1, 4)
+    trajectory[:, 0, 0, 0] = torch.tensor([2.0, 3.0, 3.0, 1.0])
+    goal = torch.zeros(1, 1, 4)
+    # the one rise, (9 - 4) / 4 = 1.25, beyond the tolerance 0.25: 1.0; the fall and the flat step add nothing
+    assert energy_rises(_SquaredEnergy(), trajectory, goal, tolerance=0.25).item() == pytest.approx(1.0)
+    # a second trial that never rises leaves the sum, and halves the mean over trials
+    two = torch.cat([trajectory, torch.ones(4, 1, 1, 4)], dim=1)
+    assert energy_rises(_SquaredEnergy(), two, torch.zeros(2, 1, 4), tolerance=0.25).item() == pytest.approx(0.5)
+
+
+def test_finetune_with_the_energy_term_records_it(tmp_path) -> None:
+    policy = create_policy("self_attention", "fixed_swapping", robots=4, task_options={"samples": 25})
+    history = finetune(policy, steps=1, robots=[4], trials=2, tail=0.2, energy_weight=10.0)
+    assert "energy_rises_n4" in history[0] and history[0]["energy_rises_n4"] >= 0
+    with pytest.raises(FinetuneError, match="energy_weight must be non-negative"):
+        finetune(policy, steps=1, robots=[4], energy_weight=-1.0)

@@ -104,6 +104,21 @@ def closed_loop_distance(
     return closed_loop_scores(policy, robots, trials, seed, steps)[0]
 
 
+def energy_rises(policy: PortHamiltonianPolicy, trajectory: Tensor, goal: Tensor, tolerance: float = 1e-5) -> Tensor:
+    """``mean over trials of Σ_k max(0, (H_{k+1} − H_k) / |H_k| − tolerance)``: the rises of the
+    learned ``H_θ`` from one executed sample to the next beyond a relative ``tolerance`` (the
+    hinge of ``lemurs evaluate``'s "H non-increasing", whose tolerance is 1e-5).
+
+    Shapes:
+        trajectory: ``[K + 1, B, n, 4]``; goal: ``[B, n, 4]``; output: scalar
+    """
+    samples, batch = trajectory.shape[0], trajectory.shape[1]
+    states = trajectory.flatten(0, 1)
+    energy = policy.energy(states, goal.unsqueeze(0).expand(samples, *goal.shape).flatten(0, 1)).view(samples, batch)
+    relative = (energy[1:] - energy[:-1]) / energy[:-1].abs().clamp(min=1e-12)
+    return torch.relu(relative - tolerance).sum(0).mean()
+
+
 class ExpertRelabelling:
     """A buffer of expert-labelled windows from states the policy visits (DAgger-style).
 

@@ -30,7 +30,7 @@ import torch
 
 from lemurs.checkpoints import CheckpointError, load_policy, save_policy
 from lemurs.head import PortHamiltonianPolicy
-from lemurs.training.closed_loop import DEFAULT_SAFE_DISTANCE, closed_loop_objective
+from lemurs.training.closed_loop import DEFAULT_SAFE_DISTANCE, closed_loop_objective, energy_rises
 from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
 #: Largest gradient norm of one step (the rollout is 250 Euler steps deep).
@@ -51,6 +51,7 @@ def finetune(
     tail: float = 1.0,
     safe_distance: float = DEFAULT_SAFE_DISTANCE,
     collision_weight: float = 10.0,
+    energy_weight: float = 0.0,
     seed: int = 0,
     progress: bool = False,
 ) -> list[dict[str, float]]:
@@ -58,7 +59,8 @@ def finetune(
 
     Each step draws ``trials`` training starts (``task.sample_initial``) per team size in
     ``robots``, rolls them out for the task's ``K`` steps with gradients, and takes one Adam
-    step on the sum over sizes of :func:`closed_loop_objective`.
+    step on the sum over sizes of :func:`closed_loop_objective` (plus ``energy_weight`` times
+    :func:`energy_rises`, the rises of ``H_θ`` along the executed samples, where it is positive).
     """
     for name, value in (("steps", steps), ("trials", trials)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -66,8 +68,9 @@ def finetune(
     for name, value in (("lr", lr), ("tail", tail), ("safe_distance", safe_distance)):
         if not value > 0:
             raise FinetuneError(f"{name} must be positive, got {value!r}")
-    if collision_weight < 0:
-        raise FinetuneError(f"collision_weight must be non-negative, got {collision_weight!r}")
+    for name, value in (("collision_weight", collision_weight), ("energy_weight", energy_weight)):
+        if not value >= 0:
+            raise FinetuneError(f"{name} must be non-negative, got {value!r}")
     if not robots:
         raise FinetuneError("robots must name at least one team size")
     for size in robots:
@@ -97,9 +100,13 @@ def finetune(
             objective, reach, collide = closed_loop_objective(
                 trajectory, goal, tail_samples, safe_distance, collision_weight
             )
+            if energy_weight > 0:
+                rises = energy_rises(policy, trajectory, goal)
+                objective = objective + energy_weight * rises
+                parts[f"energy_rises_n{size}"] = float(rises.detach())
             if not torch.isfinite(objective):
                 raise FinetuneError(
-                    f"the closed-loop objective at n = {size} is {float(objective)} at step {step}: nothing was "
+                    f"the closed-loop objective at n = {size} is {float(objective.detach())} at step {step}: nothing was "
                     "written; try a smaller --lr"
                 )
             objective.backward()
@@ -134,6 +141,7 @@ def build_parser() -> VerbParser:
     parser.add_argument("--tail", type=float, default=1.0, metavar="SECONDS", help="the last seconds of the rollout whose distance to the goals counts (default 1)")
     parser.add_argument("--safe-distance", "--safe_distance", dest="safe_distance", type=float, default=DEFAULT_SAFE_DISTANCE, metavar="M", help=f"pairs closer than this are penalised (default {DEFAULT_SAFE_DISTANCE} m)")
     parser.add_argument("--collision-weight", "--collision_weight", dest="collision_weight", type=float, default=10.0, help="weight of the pair hinge (default 10)")
+    parser.add_argument("--energy-weight", "--energy_weight", dest="energy_weight", type=float, default=0.0, help="weight of the rises of H along the executed samples (default 0: off)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     return parser
@@ -159,7 +167,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy = load_policy(source)
         options: dict[str, Any] = {
             "steps": args.steps, "lr": args.lr, "robots": list(args.robots), "trials": args.trials, "tail": args.tail,
-            "safe_distance": args.safe_distance, "collision_weight": args.collision_weight, "seed": args.seed,
+            "safe_distance": args.safe_distance, "collision_weight": args.collision_weight,
+            "energy_weight": args.energy_weight, "seed": args.seed,
         }  # fmt: skip
         history = finetune(policy, progress=True, **options)
     except (CheckpointError, FinetuneError, OSError) as error:
