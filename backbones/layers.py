@@ -7,12 +7,16 @@
   (paper Eqs. (selfattention)–(selfattention2));
 * what the PyG backbones share: :func:`check_graph_options`, :func:`reset_output_layer`,
   :func:`token_nodes`;
-* the per-ego matrix product of the GNN filter and the attention, :func:`token_products`.
+* the per-ego matrix product of the GNN filter and the attention, :func:`token_products`;
+* the ego-last layout of large token sets (:func:`ego_last_layout`), which the width groups of
+  large teams switch on for the self-attention encoder.
 """
 
 from __future__ import annotations
 
 import math
+from contextlib import contextmanager
+from typing import Iterator
 
 import torch
 import torch.nn.functional as F
@@ -28,6 +32,8 @@ __all__ = [
     "SelfAttentionLayer",
     "TeamSlotLayer",
     "check_graph_options",
+    "ego_last_active",
+    "ego_last_layout",
     "check_team_size_argument",
     "gather_from_team_slots",
     "place_in_team_slots",
@@ -64,6 +70,42 @@ def token_products(left: Tensor, right: Tensor) -> Tensor:
     if torch.compiler.is_compiling():
         return (left.unsqueeze(-1) * right.unsqueeze(1)).sum(2)
     return torch.bmm(left, right)
+
+
+#: Largest padded width encoded ego-last (measured, 1 thread: 1.5–2.1× at 2–4 slots, 1.2–1.5× at
+#: 8, none or slower at 16, where the ``S × S × r`` products outgrow the ego axis).
+EGO_LAST_MAX_SLOTS = 8
+_ego_last = {"requested": False, "allowed": True}
+
+
+@contextmanager
+def ego_last_layout(requested: bool = True, *, allowed: bool | None = None) -> Iterator[None]:
+    """Inside the block, the self-attention encoder runs token sets of 1 to
+    :data:`EGO_LAST_MAX_SLOTS` slots with the ego axis last, ``[F, S, N]``.
+
+    ``[N, S, F]`` with ``S`` and ``F`` of 2–24 makes every elementwise operation and every tiny
+    ``bmm`` iterate over short inner rows; ego-last, each is a long contiguous run over the
+    egos, and the per-ego ``S × S`` products become sums of broadcasts. Same values to float
+    round-off (not bitwise). :mod:`lemurs.width_groups` requests it for the groups of large
+    teams (not in training, whose token sets are smaller); ``allowed=False`` (benchmarks) keeps
+    the ``[N, S, F]`` layout even where requested.
+    """
+    previous = dict(_ego_last)
+    _ego_last["requested"] = requested
+    if allowed is not None:
+        _ego_last["allowed"] = allowed
+    try:
+        yield
+    finally:
+        _ego_last.update(previous)
+
+
+def ego_last_active(slots: int) -> bool:
+    """Whether a token set of ``slots`` slots is encoded ego-last here and now."""
+    return (
+        _ego_last["requested"] and _ego_last["allowed"] and 1 <= slots <= EGO_LAST_MAX_SLOTS
+        and not torch.compiler.is_compiling()
+    )  # fmt: skip
 
 
 # ---------------------------------------------------------------------------------------
@@ -320,6 +362,26 @@ class SelfAttentionLayer(nn.Module):
             return F.silu(self.output(F.silu(torch.sigmoid(value))))
         weights, value = self.attention(features, mask, masking)
         return F.silu(self.output(F.silu(token_products(weights, value))))
+
+    def forward_ego_last(self, features: Tensor, scale: Tensor, bias: Tensor) -> Tensor:
+        """:meth:`forward` with the ego axis last (see :func:`ego_last_layout`).
+
+        Shapes:
+            features: ``[h, S, N]``; scale: ``[N]`` (``1/sqrt(|S_i|)``); bias: ``[S, N]``
+            (0 or ``−inf`` per key); output: ``[d, S, N]``
+        """
+        width, slots, egos = features.shape
+        r = self.attention_features
+        if slots == 1:  # lone egos: the softmax over one key is 1 (as in :meth:`forward`)
+            value = torch.sigmoid(torch.mm(self.query_key_value.weight[2 * r :], features.reshape(width, egos)))
+            return F.silu(torch.mm(self.output.weight, F.silu(value))).view(-1, 1, egos)
+        projected = torch.mm(self.query_key_value.weight, features.reshape(width, slots * egos))
+        query, key, value = torch.sigmoid(projected).view(3, r, slots, egos).unbind(0)
+        scores = (query.unsqueeze(2) * key.unsqueeze(1)).sum(0) * scale + bias  # [S query, S key, N]
+        exponential = (scores - scores.detach().amax(dim=1, keepdim=True)).exp()
+        weights = exponential / exponential.sum(dim=1, keepdim=True)
+        mixed = F.silu((weights.unsqueeze(0) * value.unsqueeze(1)).sum(2))  # [r, S, N]
+        return F.silu(torch.mm(self.output.weight, mixed.reshape(r, slots * egos))).view(-1, slots, egos)
 
 
 # ---------------------------------------------------------------------------------------

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 from typing import Sequence
 
+import torch
 from torch import Tensor, nn
 
 from .base import Backbone, TokenSet
-from .layers import SelfAttentionLayer
+from .layers import SelfAttentionLayer, ego_last_active
 from .registry import register_backbone
 
 
@@ -61,10 +62,24 @@ class SelfAttention(Backbone):
 
     def forward(self, tokens: TokenSet) -> Tensor:
         features = tokens.features
+        if ego_last_active(features.shape[1]):
+            return self.forward_ego_last(tokens)
         masking = SelfAttentionLayer.masking(tokens.mask, features.dtype)
         for layer in self.layers:
             features = layer(features, tokens.mask, masking)
         return features * tokens.mask.unsqueeze(-1).to(features.dtype)
+
+    def forward_ego_last(self, tokens: TokenSet) -> Tensor:
+        """:meth:`forward` computed ego-last (``[F, S, N]``, see
+        :func:`~lemurs.backbones.layers.ego_last_layout`); the same encodings to float round-off."""
+        mask = tokens.mask.t()  # [S, N]
+        weight = mask.to(tokens.features.dtype)
+        scale = weight.sum(0).clamp(min=1).rsqrt()
+        bias = torch.zeros_like(weight).masked_fill(~mask, float("-inf"))
+        features = tokens.features.permute(2, 1, 0).contiguous()
+        for layer in self.layers:
+            features = layer.forward_ego_last(features, scale, bias)
+        return (features * weight).permute(2, 1, 0)
 
     def attention_maps(self, tokens: TokenSet) -> list[Tensor]:
         """Each layer's attention map ``[N, S, S]`` (for pictures of who attends to whom)."""

@@ -7,9 +7,11 @@ neighbour while a few crowd together: at 10 000 robots on time-varying swapping 
 ``|S_e|`` is 1.1 while the largest is 3 to 13 along a rollout. :func:`encode` sorts the egos
 into groups by ``|S_e|`` rounded up to a power of two, runs the backbone on each group
 padded to its own width, and puts the encodings back in the ego order and the batch's
-padded width — the same values as one call on the whole set, at a cost that follows the
-real tokens. :func:`grouped_energies` does the same for the whole of ``H`` (energy tokens,
+padded width — the same values as one call on the whole set (to float round-off in the
+ego-last layout below), at a cost that follows the real tokens. :func:`grouped_energies` does the same for the whole of ``H`` (energy tokens,
 encodings and ``H^(i)``, and so ``∇H``), the larger part of an evaluation of the head.
+Inside the groups the self-attention encoder runs with the ego axis last
+(:func:`~lemurs.backbones.layers.ego_last_layout`), faster on these long, narrow sets.
 
 Only for backbones that encode each ego from its own tokens alone (``Backbone.per_ego``;
 the GNN baselines' graph shift reads their neighbours' rows and are not), for token sets of
@@ -26,6 +28,7 @@ import torch
 from torch import Tensor, nn
 
 from lemurs.backbones.base import TokenSet
+from lemurs.backbones.layers import ego_last_layout
 
 #: Smallest token set (egos) that is split into width groups.
 MIN_EGOS = 2048
@@ -121,10 +124,11 @@ def grouped_energies(
     permutation, bounds, order = layout
     members = [tensor.index_select(0, permutation) for tensor in (member_state, member_goal, mask, member, weight)]
     energies = []
-    for width, start, stop in bounds:
-        part = [tensor[start:stop, :width] for tensor in members]
-        _, energy = policy.tokens_of_members(*part, batch, robots)
-        energies.append(policy.hamiltonian(energy))
+    with ego_last_layout():
+        for width, start, stop in bounds:
+            part = [tensor[start:stop, :width] for tensor in members]
+            _, energy = policy.tokens_of_members(*part, batch, robots)
+            energies.append(policy.hamiltonian(energy))
     return rj, torch.cat(energies).index_select(0, order)
 
 
@@ -143,10 +147,11 @@ def encode(encoder: nn.Module, tokens: TokenSet) -> Tensor:
     bounds, order, grouped = permuted
     slots = tokens.num_slots
     encoded = []
-    for width, start, stop in bounds:
-        part = TokenSet(
-            grouped.features[start:stop, :width], grouped.mask[start:stop, :width], grouped.member[start:stop, :width],
-            grouped.weight[start:stop, :width], tokens.batch_size, tokens.num_robots,
-        )  # fmt: skip
-        encoded.append(nn.functional.pad(encoder(part), (0, 0, 0, slots - width)))
+    with ego_last_layout():
+        for width, start, stop in bounds:
+            part = TokenSet(
+                grouped.features[start:stop, :width], grouped.mask[start:stop, :width], grouped.member[start:stop, :width],
+                grouped.weight[start:stop, :width], tokens.batch_size, tokens.num_robots,
+            )  # fmt: skip
+            encoded.append(nn.functional.pad(encoder(part), (0, 0, 0, slots - width)))
     return torch.cat(encoded).index_select(0, order)

@@ -119,6 +119,50 @@ def test_grouped_encoding_equals_one_call(name, role, in_features, out_features,
     torch.testing.assert_close(gradient, reference_gradient, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.parametrize("slots", [1, 2, 3, 5, 8, 12])
+@pytest.mark.parametrize("role,in_features,out_features", ROLES)
+@pytest.mark.parametrize("name", ALL)
+def test_ego_last_layout_changes_no_encoding_nor_gradient(name, role, in_features, out_features, slots):
+    """Inside ``ego_last_layout`` (the width groups' layout for large teams) every registered
+    backbone gives the encodings, input gradients and parameter gradients it gives outside,
+    in float64 — whether it has an ego-last path (self-attention, 1 to 8 slots) or ignores it."""
+    from lemurs.backbones.layers import ego_last_active, ego_last_layout
+
+    generator = torch.Generator().manual_seed(slots)
+    egos = 3 * ROBOTS
+    mask = torch.rand(egos, slots, generator=generator) < 0.6
+    mask[:, 0] = True
+    member = (torch.arange(egos)[:, None] // ROBOTS) * ROBOTS + torch.randint(0, ROBOTS, (egos, slots), generator=generator)
+    member[:, 0] = torch.arange(egos)
+    features = torch.randn(egos, slots, in_features, generator=generator, dtype=torch.float64)
+    weight = torch.rand(egos, slots, generator=generator, dtype=torch.float64)
+    encoder = backbone(name, role, in_features, out_features).double()
+
+    def run() -> tuple[torch.Tensor, ...]:
+        leaf = features.clone().requires_grad_(True)
+        encoded = encoder(TokenSet(leaf, mask, member, weight, 3, ROBOTS))
+        loss = (encoded[mask] * torch.linspace(-1, 1, encoded[mask].numel(), dtype=torch.float64).view_as(encoded[mask])).sum()
+        return (encoded[mask], *torch.autograd.grad(loss, [leaf, *encoder.parameters()]))
+
+    token_major = run()
+    with ego_last_layout():
+        assert ego_last_active(slots) == (slots <= 8)
+        ego_last = run()
+    assert not ego_last_active(slots)
+    for got, expected in zip(ego_last, token_major):
+        torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-12)
+
+
+def test_ego_last_layout_can_be_held_off():
+    from lemurs.backbones.layers import ego_last_active, ego_last_layout
+
+    with ego_last_layout(False, allowed=False):
+        with ego_last_layout():  # what the width groups request
+            assert not ego_last_active(4)
+    with ego_last_layout():
+        assert ego_last_active(4)
+
+
 def test_backbones_that_read_neighbours_rows_are_never_grouped(small_groups):
     rj, _ = skewed_tokens()
     for name in sorted(set(ALL) - set(PER_EGO)):
@@ -162,3 +206,11 @@ def test_rollout_bench_times_grouped_and_ungrouped_alike(small_groups):
     row = measure_case("time_varying_swapping", 64, 3, 1, "self_attention", None, 1, 2, ungrouped_too=True)
     assert row["finite"] and row["ungrouped_seconds"] > 0 and row["grouping_speedup"] > 0
     assert row["grouping_speedup"] == pytest.approx(row["ungrouped_seconds"] / row["seconds"])
+
+
+def test_rollout_bench_times_the_two_layouts_alike(small_groups):
+    from lemurs.benchmarks.rollout import measure_case
+
+    row = measure_case("time_varying_swapping", 64, 3, 1, "self_attention", None, 1, 2, token_major_too=True)
+    assert row["finite"] and row["token_major_seconds"] > 0
+    assert row["ego_last_speedup"] == pytest.approx(row["token_major_seconds"] / row["seconds"])

@@ -14,7 +14,10 @@ first (short) rollout — the compile and the check against eager — is timed a
 alternating with the compiled one, with ``speedup`` = eager / compiled. ``--ungrouped-too``
 adds the eager rollout with every encoder called once on the whole padded token set
 (``lemurs.width_groups.disabled``), alternating with the default (width groups from 2 048
-egos), with ``grouping_speedup`` = ungrouped / default.
+egos), with ``grouping_speedup`` = ungrouped / default. ``--token-major-too`` adds the eager
+rollout with the width groups' self-attention kept in the ``[N, S, F]`` layout
+(``ego_last_layout(allowed=False)``), alternating with the default (ego-last inside the
+groups), with ``ego_last_speedup`` = token-major / default.
 """
 
 from __future__ import annotations
@@ -39,6 +42,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ungrouped-too", action="store_true", help="also time eager without width groups, interleaved"
     )
+    parser.add_argument(
+        "--token-major-too", action="store_true", help="also time eager with the groups' attention kept [N, S, F], interleaved"
+    )
     parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
 
 
@@ -58,7 +64,7 @@ def _alternate(variants: dict[str, Callable[[], None]], repeats: int) -> dict[st
 
 def measure_case(
     task_name: str, robots: int, steps: int, teams: int, backbone: str, checkpoint: str | None, threads: int, repeats: int,
-    compile: bool = False, eager_too: bool = False, ungrouped_too: bool = False,
+    compile: bool = False, eager_too: bool = False, ungrouped_too: bool = False, token_major_too: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Time one no-grad rollout case in this process."""
     import statistics
@@ -118,6 +124,17 @@ def measure_case(
         median, times = statistics.median(wall["grouped"]), wall["grouped"]
         ungrouped = statistics.median(wall["ungrouped"])
         extra.update(ungrouped_seconds=ungrouped, grouping_speedup=ungrouped / median)
+    elif token_major_too and not compile:
+        from lemurs.backbones.layers import ego_last_layout
+
+        def token_major_rollout() -> None:
+            with ego_last_layout(False, allowed=False):
+                rollout()
+
+        wall = _alternate({"token_major": token_major_rollout, "ego_last": rollout}, repeats)
+        median, times = statistics.median(wall["ego_last"]), wall["ego_last"]
+        token_major = statistics.median(wall["token_major"])
+        extra.update(token_major_seconds=token_major, ego_last_speedup=token_major / median)
     else:
         median, times = median_time(rollout, repeats=repeats, warmup=1 if robots <= 64 and not compile else 0)
     trajectory = final["trajectory"]
@@ -150,6 +167,6 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     for task in [TASKS.resolve(name) for name in args.tasks]:
         for robots in args.robots:
             arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats,
-                         args.compile, args.eager_too, args.ungrouped_too)  # fmt: skip
+                         args.compile, args.eager_too, args.ungrouped_too, args.token_major_too)  # fmt: skip
             rows.append(run_case(measure_case, arguments, f"rollout {task} n={robots}", args.in_process))
     return rows
