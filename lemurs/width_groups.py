@@ -8,8 +8,9 @@ neighbour while a few crowd together: at 10 000 robots on time-varying swapping 
 into groups by ``|S_e|`` rounded up to a power of two, runs the backbone on each group
 padded to its own width, and puts the encodings back in the ego order and the batch's
 padded width — the same values as one call on the whole set (to float round-off in the
-ego-last layout below), at a cost that follows the real tokens. :func:`grouped_energies` does the same for the whole of ``H`` (energy tokens,
-encodings and ``H^(i)``, and so ``∇H``), the larger part of an evaluation of the head.
+ego-last layout below), at a cost that follows the real tokens. :func:`grouped_energies`
+does the same for the whole of ``H`` (energy tokens, encodings and ``H^(i)``, and so ``∇H``),
+the larger part of an evaluation of the head.
 Inside the groups the self-attention encoder runs with the ego axis last
 (:func:`~lemurs.backbones.layers.ego_last_layout`), faster on these long, narrow sets.
 
