@@ -27,7 +27,11 @@ def self_token_attention(layer: SelfAttentionLayer, features: Tensor, mask: Tens
     Shapes:
         features: ``[N, S, h]``; mask: ``[N, S]``; output: ``[N, d]``
     """
-    query, key, value = torch.sigmoid(layer.query_key_value(features)).chunk(3, dim=-1)
+    egos, slots, width = features.shape
+    # one mm over the flat tokens: a sliced (non-contiguous) input that requires grad would make
+    # the linear map a bmm against the weight expanded per ego (4 of them per step, compiled)
+    projected = F.linear(features.reshape(egos * slots, width), layer.query_key_value.weight)
+    query, key, value = torch.sigmoid(projected).view(egos, slots, -1).chunk(3, dim=-1)
     count = mask.sum(dim=1, keepdim=True).clamp(min=1).to(features.dtype)
     scores = (query[:, :1] * key).sum(-1) / count.sqrt()  # [N, S]
     weights = softmax_last(scores.masked_fill(~mask, float("-inf")))
