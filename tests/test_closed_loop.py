@@ -260,6 +260,33 @@ def test_closed_loop_bench_reports_the_policy_before_training_beside_it(tmp_path
         assert torch.equal(a, b)
 
 
+def test_closed_loop_bench_evaluates_checkpoints_given_as_seeds(tmp_path):
+    """``lemurs bench closed-loop --checkpoints A B``: one variant, one seed per checkpoint, its
+    figures the mean of each checkpoint's own evaluation; an unreadable file is a clear error."""
+    import argparse
+
+    from lemurs.benchmarks import closed_loop
+    from lemurs.checkpoints import save_policy
+    from lemurs.head import create_policy
+    from lemurs.studies.evaluate import evaluate
+
+    paths = []
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        paths.append(tmp_path / f"s{seed}.ckpt")
+        save_policy(create_policy("self_attention", "fixed_swapping", robots=4), paths[-1])
+    args = argparse.Namespace(sweep=None, checkpoints=[str(p) for p in paths], label="tuned", robots=[4], trials=2, seed=0)
+    (row,) = closed_loop.run(args)
+    assert (row["variant"], row["task"], row["robots"], row["seeds"]) == ("tuned", "fixed_swapping", 4, 2)
+    each = [evaluate(p, robots=[4], trials=2, write=False, progress=False)["team_sizes"][0]["metrics"] for p in paths]
+    assert row["final_learned_per_seed"] == pytest.approx([m["final_distance_learned"]["mean"] for m in each])
+    assert row["final_learned"] == pytest.approx(sum(m["final_distance_learned"]["mean"] for m in each) / 2)
+    (tmp_path / "broken.ckpt").write_bytes(b"not a checkpoint")
+    args.checkpoints = [str(tmp_path / "broken.ckpt")]
+    with pytest.raises(SystemExit, match="broken.ckpt"):
+        closed_loop.run(args)
+
+
 def test_closed_loop_tracking_loss_is_the_test_loss_against_the_expert():
     """Hand check: the expert's own closed loop scores zero; a policy that stands still scores
     the mean over the 10 s of the expert's squared distance from the start."""

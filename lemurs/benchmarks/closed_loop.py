@@ -23,6 +23,10 @@ under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` si
   evaluated (n = 4 by default, whatever the run trained on: the target's reference);
   target ≤ 10 at n = 64.
 
+``--checkpoints A B …`` evaluates those checkpoints instead of a sweep's runs (``lemurs
+finetune``'s outputs, say), one variant per task and backbone (``--label`` names it), each
+checkpoint counting as one seed.
+
 ``--untrained-too`` adds, for every run, the same policy before training (its config, weights
 drawn with the run's seed) as the variant ``… (untrained)``: what the head's structure and
 initial gains do alone, so that a row shows what training added.
@@ -47,7 +51,10 @@ TARGET_LOSS_GROWTH = 10.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--sweep", required=True, help="sweep directory (lemurs sweep ...), e.g. sweeps/closed_loop_cpu")
+    source = parser.add_mutually_exclusive_group(required=True)
+    source.add_argument("--sweep", help="sweep directory (lemurs sweep ...), e.g. sweeps/closed_loop_cpu")
+    source.add_argument("--checkpoints", nargs="+", metavar="CKPT", help="checkpoints to evaluate instead, one seed each")
+    parser.add_argument("--label", default="checkpoints", help="variant name of --checkpoints (default 'checkpoints')")
     parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], help="team sizes (default 4 12 64)")
     parser.add_argument("--trials", type=int, default=10, help="trials per team size (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
@@ -126,7 +133,20 @@ def _misses(row: dict[str, Any]) -> str:
     return ", ".join(missed) or "-"
 
 
-def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+def evaluated_checkpoints(args: argparse.Namespace) -> list[tuple[Path, str, str, str, int]]:
+    """(checkpoint, variant, task, backbone, seed) of every policy to evaluate: the completed
+    runs of ``--sweep`` (their ``best.ckpt``) or the ``--checkpoints`` given."""
+    if getattr(args, "checkpoints", None):
+        from lemurs.checkpoints import CheckpointError, load_policy
+
+        found = []
+        for seed, name in enumerate(args.checkpoints):
+            try:
+                policy = load_policy(name)
+            except (CheckpointError, OSError) as error:
+                raise SystemExit(f"lemurs bench closed-loop: {' '.join(str(error).split())}") from None
+            found.append((Path(name), args.label, policy.task.name, policy.backbone_name, seed))
+        return found
     from lemurs.studies.sweep.index import load_index
 
     sweep = Path(args.sweep)
@@ -134,19 +154,23 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     completed = [entry for entry in index["runs"] if entry.get("status") == "completed"]
     if not completed:
         raise SystemExit(f"lemurs bench closed-loop: no completed runs in {str(sweep)!r}; run 'lemurs sweep' first")
-    groups: dict[tuple[str, str, str], list[tuple[int, dict[int, dict[str, Any]]]]] = {}
+    found = []
     for entry in completed:
         run_dir = Path(entry["run_dir"])
         run_dir = run_dir if run_dir.is_absolute() else sweep / run_dir
-        checkpoint = run_dir / "checkpoints" / "best.ckpt"
+        found.append((run_dir / "checkpoints" / "best.ckpt", _variant(entry), entry["task"], entry["backbone"], int(entry.get("seed", 0))))
+    return found
+
+
+def run(args: argparse.Namespace) -> list[dict[str, Any]]:
+    groups: dict[tuple[str, str, str], list[tuple[int, dict[int, dict[str, Any]]]]] = {}
+    for checkpoint, variant, task, backbone, seed in evaluated_checkpoints(args):
         result = evaluate_run(checkpoint, list(args.robots), args.trials, args.seed)
-        key = (_variant(entry), entry["task"], entry["backbone"])
-        groups.setdefault(key, []).append((int(entry.get("seed", 0)), result))
+        groups.setdefault((variant, task, backbone), []).append((seed, result))
         if getattr(args, "untrained_too", False):
-            untrained = untrained_policy(checkpoint, int(entry.get("seed", 0)))
+            untrained = untrained_policy(checkpoint, seed)
             result = evaluate_run(untrained, list(args.robots), args.trials, args.seed)
-            key = (f"{_variant(entry)} (untrained)", entry["task"], entry["backbone"])
-            groups.setdefault(key, []).append((int(entry.get("seed", 0)), result))
+            groups.setdefault((f"{variant} (untrained)", task, backbone), []).append((seed, result))
     rows = []
     for (variant, task, backbone), seeds in groups.items():
         evaluated_n = {int(r) for _, result in seeds for r in result}
