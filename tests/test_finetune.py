@@ -44,7 +44,7 @@ def test_objective_gradient_is_finite_when_robots_coincide() -> None:
 
 def _short_policy(tmp_path):
     policy = create_policy("self_attention", "fixed_swapping", robots=4, task_options={"samples": 25})
-    return save_policy(policy, tmp_path / "start.ckpt")
+    return save_policy(policy, tmp_path / "start.ckpt", run="short-s3", seed=3)
 
 
 def test_finetune_lowers_the_objective_and_keeps_the_input(tmp_path) -> None:
@@ -56,7 +56,10 @@ def test_finetune_lowers_the_objective_and_keeps_the_input(tmp_path) -> None:
     tuned, original = load_policy(out), load_policy(start)
     changed = [not torch.equal(a, b) for a, b in zip(tuned.state_dict().values(), original.state_dict().values())]
     assert any(changed)
-    history = torch.load(out, weights_only=False)["hyper_parameters"]["finetune_history"]
+    metadata = torch.load(out, weights_only=False)["hyper_parameters"]
+    history = metadata["finetune_history"]
+    # where the tuned policy came from travels with it
+    assert metadata["finetuned_from"] == str(start) and metadata["trained"] == {"run": "short-s3", "seed": 3}
     assert len(history) == 6 and all(math.isfinite(record["objective"]) for record in history)
     # the same starts, scored before and after: the tuned policy ends nearer its goals
     task = original.task

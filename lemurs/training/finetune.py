@@ -12,8 +12,8 @@ Plain torch (Adam, gradient norm clipped to 1); no demonstrations are read.
 It trades imitation for arrival: the tuned policy leaves the expert's trajectories (its test
 loss per robot rises) to reach the goals sooner. Measured in docs/results.md ("Tuned on the
 closed loop"). The checkpoint given is only read; the tuned policy is written to ``--out``
-(refused if it exists, unless ``--overwrite``; never the input), with the options and the
-objective per step in its metadata. A non-finite objective stops the run before anything is
+(refused if it exists, unless ``--overwrite``; never the input), with the options, the
+objective per step and the input's own metadata (``trained``: its run, seed, data) in its metadata. A non-finite objective stops the run before anything is
 written.
 """
 
@@ -28,7 +28,7 @@ from typing import Any, Sequence
 
 import torch
 
-from lemurs.checkpoints import CheckpointError, load_policy, save_policy
+from lemurs.checkpoints import CheckpointError, checkpoint_metadata, load_policy, save_policy
 from lemurs.head import PortHamiltonianPolicy
 from lemurs.training.closed_loop import DEFAULT_SAFE_DISTANCE, closed_loop_objective, energy_rises
 from lemurs.verb_parser import VerbParser, parse_or_exit_code
@@ -174,7 +174,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (CheckpointError, FinetuneError, OSError) as error:
         print(f"{prog}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
-    save_policy(policy, out, finetuned_from=str(source), finetune=options, finetune_history=history)
+    trained = {key: value for key, value in checkpoint_metadata(source).items() if key != "policy_config"}
+    save_policy(policy, out, finetuned_from=str(source), trained=trained, finetune=options, finetune_history=history)
     print(json.dumps({"out": str(out), "objective_first": history[0]["objective"], "objective_last": history[-1]["objective"]}))
     return 0
 
