@@ -10,7 +10,11 @@ also track the expert over the first 0.4 s better than standing still at n = 4 a
     python scripts/export_pretrained.py --runs '*-mixedrobots8x16x32' examples/pretrained sweeps/closed_loop_large_teams
 
 ``--runs GLOB`` keeps only the runs whose name matches (a sweep whose variants were chosen by
-different scores, say).
+different scores, say). ``--tuned CKPT`` writes a ``lemurs finetune`` output as
+``DEST/{task}-{backbone}-tuned.ckpt`` instead, with its tuning options and history and the
+metadata of the checkpoint it was tuned from (``trained``):
+
+    python scripts/export_pretrained.py --tuned outputs/finetune/fixed-s0.ckpt examples/pretrained
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from pathlib import Path
 
 import torch
 
-from lemurs.checkpoints import load_policy, read_checkpoint, save_policy
+from lemurs.checkpoints import checkpoint_metadata, load_policy, read_checkpoint, save_policy
 
 
 def tracks_expert(policy, sizes: tuple[int, ...] = (4, 12), steps: int = 10) -> bool:
@@ -76,11 +80,35 @@ def export(sweep_dirs: list[Path], destination: Path, runs: str = "*") -> list[P
     return written
 
 
+def export_tuned(tuned: Path, destination: Path) -> Path:
+    """``DEST/{task}-{backbone}-tuned.ckpt`` from a ``lemurs finetune`` output."""
+    metadata = {key: value for key, value in checkpoint_metadata(tuned).items() if key != "policy_config"}
+    if "finetune" not in metadata:
+        raise SystemExit(f"{tuned}: not a 'lemurs finetune' output (no 'finetune' options in its metadata)")
+    if "trained" not in metadata and metadata.get("finetuned_from"):
+        source = checkpoint_metadata(metadata["finetuned_from"])
+        metadata["trained"] = {key: value for key, value in source.items() if key != "policy_config"}
+    policy = load_policy(tuned)
+    # no tracking check: a tuned policy leaves the expert's pace by design (it starts faster)
+    for robots in (4, 12):
+        task = policy.task_for(robots)
+        state, goal = task.sample_evaluation_initial(2, torch.Generator().manual_seed(0))
+        with torch.no_grad():
+            if not torch.isfinite(policy.rollout(state, goal, steps=task.samples)).all():
+                raise SystemExit(f"{tuned}: its 10 s rollout at n = {robots} leaves the finite numbers; not exported")
+    return save_policy(policy, destination / f"{policy.task.name}-{policy.backbone_name}-tuned.ckpt", **metadata)
+
+
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("destination", type=Path)
-    parser.add_argument("sweeps", type=Path, nargs="+")
+    parser.add_argument("sweeps", type=Path, nargs="*")
     parser.add_argument("--runs", default="*", help="only the runs whose name matches this glob")
+    parser.add_argument("--tuned", type=Path, action="append", default=[], help="a 'lemurs finetune' output to export")
     arguments = parser.parse_args()
-    for path in export(arguments.sweeps, arguments.destination, arguments.runs):
+    if not arguments.sweeps and not arguments.tuned:
+        parser.error("give sweep folders, --tuned checkpoints, or both")
+    written = export(arguments.sweeps, arguments.destination, arguments.runs) if arguments.sweeps else []
+    written += [export_tuned(path, arguments.destination) for path in arguments.tuned]
+    for path in written:
         print(f"wrote {path}")

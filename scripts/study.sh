@@ -29,12 +29,24 @@ $lemurs bench closed-loop --sweep sweeps/closed_loop_flocking_floor --untrained-
 # teams of 32 in training and the choice at n = 64 (fixed swapping; the first is the default)
 $lemurs sweep configs/sweeps/closed_loop_large_teams.yaml --sweep-dir sweeps/closed_loop_large_teams
 $lemurs bench closed-loop --sweep sweeps/closed_loop_large_teams --json docs/results/closed_loop/large-teams.json
+# teams of 64 (the fixed-swapping default) and teams of 32 on time-varying swapping
+$lemurs sweep configs/sweeps/closed_loop_larger_teams.yaml --sweep-dir sweeps/closed_loop_larger_teams
+$lemurs bench closed-loop --sweep sweeps/closed_loop_larger_teams --json docs/results/closed_loop/larger-teams.json
 # the examples: time-varying swapping from the tracking study, flocking from its floor study,
-# fixed swapping from the default recipe's runs in the large-team study
+# fixed swapping from the default recipe's runs in the larger-team study
 .venv/bin/python scripts/export_pretrained.py outputs/pretrained-tracking sweeps/closed_loop_tracking sweeps/closed_loop_flocking_floor
-.venv/bin/python scripts/export_pretrained.py --runs '*-mixedrobots8x16x32' outputs/pretrained-large-teams sweeps/closed_loop_large_teams
+.venv/bin/python scripts/export_pretrained.py --runs '*-mixedrobots8x16x32x64' outputs/pretrained-larger-teams sweeps/closed_loop_larger_teams
 cp outputs/pretrained-tracking/*-self_attention.ckpt examples/pretrained/
-cp outputs/pretrained-large-teams/fixed_swapping-self_attention.ckpt examples/pretrained/
+cp outputs/pretrained-larger-teams/fixed_swapping-self_attention.ckpt examples/pretrained/
+# the three fixed-swapping default runs tuned on their own 10 s closed loop (about 30 min each
+# on one core); the tuned example is the fixed-swapping example's own tuning (seed 0)
+for seed in 0 1 2; do
+  run=sweeps/closed_loop_larger_teams/runs/fixed_swapping-self_attention-s$seed-mixedrobots8x16x32x64
+  [ -f outputs/finetune/fixed-s$seed.ckpt ] || $lemurs finetune $run/checkpoints/best.ckpt --out outputs/finetune/fixed-s$seed.ckpt --threads 1
+done
+$lemurs bench closed-loop --checkpoints outputs/finetune/fixed-s0.ckpt outputs/finetune/fixed-s1.ckpt outputs/finetune/fixed-s2.ckpt --label tuned --json docs/results/closed_loop/tuned.json
+[ -f outputs/finetune/example.ckpt ] || $lemurs finetune examples/pretrained/fixed_swapping-self_attention.ckpt --out outputs/finetune/example.ckpt --threads 1
+.venv/bin/python scripts/export_pretrained.py --tuned outputs/finetune/example.ckpt examples/pretrained
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 # seeds 0-2 of the five, as in docs/results.md (drop both --only for all of them)
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability --only '*-s[012]-*'

@@ -7,14 +7,16 @@ execute (``ṗ = v, v̇ = u``, Euler, the task's ``K`` steps) from fresh trainin
 ``--robots`` size and backpropagates through the whole rollout the
 :func:`~lemurs.training.closed_loop.closed_loop_objective`: the squared distance to the goals
 over the last ``--tail`` seconds, plus a hinge on pairs closer than ``--safe-distance``.
-Plain torch (Adam, gradient norm clipped to 1); no demonstrations are read.
+Plain torch (Adam, gradient norm clipped to 1); no demonstrations are read. The defaults
+(teams of 4, 12 and 64, 8 starts each, 120 steps of lr 0.002: about 30 min on one core) are
+the measured best (docs/results.md).
 
 It trades imitation for arrival: the tuned policy leaves the expert's trajectories (its test
 loss per robot rises) to reach the goals sooner. Measured in docs/results.md ("Tuned on the
 closed loop"). The checkpoint given is only read; the tuned policy is written to ``--out``
 (refused if it exists, unless ``--overwrite``; never the input), with the options, the
-objective per step and the input's own metadata (``trained``: its run, seed, data) in its metadata. A non-finite objective stops the run before anything is
-written.
+objective per step and the input's own metadata (``trained``: its run, seed, data). A
+non-finite objective stops the run before anything is written.
 """
 
 from __future__ import annotations
@@ -44,9 +46,9 @@ class FinetuneError(ValueError):
 def finetune(
     policy: PortHamiltonianPolicy,
     *,
-    steps: int = 40,
+    steps: int = 120,
     lr: float = 2e-3,
-    robots: Sequence[int] = (4, 12),
+    robots: Sequence[int] = (4, 12, 64),
     trials: int = 8,
     tail: float = 1.0,
     safe_distance: float = DEFAULT_SAFE_DISTANCE,
@@ -134,9 +136,9 @@ def build_parser() -> VerbParser:
     parser.add_argument("checkpoint", help="checkpoint to start from (lemurs fit's best.ckpt, or save_policy's)")
     parser.add_argument("--out", required=True, help="where the tuned policy is written (refused if it exists, unless --overwrite)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    parser.add_argument("--steps", type=int, default=40, help="optimizer steps (default 40)")
+    parser.add_argument("--steps", type=int, default=120, help="optimizer steps (default 120: about 30 min on one core)")
     parser.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default 0.002)")
-    parser.add_argument("--robots", type=int, nargs="+", default=[4, 12], metavar="N", help="team sizes rolled out at every step (default 4 12)")
+    parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], metavar="N", help="team sizes rolled out at every step (default 4 12 64)")
     parser.add_argument("--trials", type=int, default=8, help="fresh starts per team size and step (default 8)")
     parser.add_argument("--tail", type=float, default=1.0, metavar="SECONDS", help="the last seconds of the rollout whose distance to the goals counts (default 1)")
     parser.add_argument("--safe-distance", "--safe_distance", dest="safe_distance", type=float, default=DEFAULT_SAFE_DISTANCE, metavar="M", help=f"pairs closer than this are penalised (default {DEFAULT_SAFE_DISTANCE} m)")
