@@ -13,7 +13,7 @@ import torch
 from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
-from lemurs.neighbourhood import energy_tokens, positions_only, range_cutoff, relative_from_members
+from lemurs.neighbourhood import CUTOFF_PLATEAU, energy_tokens, positions_only, range_cutoff, relative_from_members
 
 STATE = 4
 VELOCITY = 2
@@ -69,6 +69,7 @@ def matched_energy_tokens(
     anchor: str,
     communication_range: float | None,
     norm_offset: float,
+    cutoff_plateau: float = CUTOFF_PLATEAU,
 ) -> EnergyTokens:
     """The matched head's energy terms (spec §3.1): ``H^(e) = ½‖v_e‖² + U^(e)(p)``.
 
@@ -83,7 +84,8 @@ def matched_energy_tokens(
     - ``"none"``: nothing is anchored (the printed tokens and potentials).
 
     On a distance-based graph (``communication_range``) the pair terms are faded out before
-    the range (:func:`~lemurs.neighbourhood.range_cutoff`), so H stays continuous as edges change.
+    the range (:func:`~lemurs.neighbourhood.range_cutoff`, full weight below ``cutoff_plateau``
+    times the range), so H stays continuous as edges change.
 
     Shapes:
         tokens.features: ``[N, S, 4]``; member_state, member_goal: ``[N, S, 4]``
@@ -107,7 +109,7 @@ def matched_energy_tokens(
     slot_weight = mask.to(pair.dtype)
     if communication_range is not None:
         distance = (relative[..., :VELOCITY].pow(2).sum(-1) + norm_offset).sqrt()
-        slot_weight = torch.where(is_self, slot_weight, slot_weight * range_cutoff(distance, communication_range))
+        slot_weight = torch.where(is_self, slot_weight, slot_weight * range_cutoff(distance, communication_range, cutoff_plateau))
     own_offset = member_state[:, 0, :VELOCITY] - member_goal[:, 0, :VELOCITY]
     return EnergyTokens(tokens.with_features(features), quadratic, mask & ~anchored, kinetic, slot_weight, own_offset)
 

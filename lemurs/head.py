@@ -37,7 +37,7 @@ from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
 from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding, paper_energy_tokens, squash_tokens
-from lemurs.neighbourhood import expand_hops, gather_rows, live_edge_weights, padded_neighbourhoods, relative_from_members
+from lemurs.neighbourhood import CUTOFF_PLATEAU, expand_hops, gather_rows, live_edge_weights, padded_neighbourhoods, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
 from lemurs.vector_field import ClosedLoop, Evaluation
@@ -107,6 +107,9 @@ class PortHamiltonianPolicy(nn.Module):
             neighbour entering or leaving a time-varying graph changes no other slot's energy
             term (with the range fade-out of the matched head, H stays continuous as edges
             change, for any backbone). Backbones that work at any team size only.
+        cutoff_plateau: matched only, distance-based graphs: the fraction ``h`` of the range over
+            which the pair terms of ``U`` keep their full weight before fading to 0 at the range
+            (:func:`~lemurs.neighbourhood.range_cutoff`; default 0.5).
         damping_floor: matched only: ``c ≥ 0`` added to every robot's own velocity damping,
             ``R_vv + c I`` (still PSD), so no robot is left undamped where the learned ``R`` is ~0.
         own_gains: matched only: two learned scalars shared by every robot, a spring to its own
@@ -136,6 +139,7 @@ class PortHamiltonianPolicy(nn.Module):
         anchor: str | None = None,
         token_scale: float | None = None,
         energy_context: str = "neighbourhood",
+        cutoff_plateau: float = CUTOFF_PLATEAU,
         damping_floor: float = 0.0,
         own_gains: bool = False,
         compile: bool = False,
@@ -164,6 +168,9 @@ class PortHamiltonianPolicy(nn.Module):
             raise ValueError(f"token_scale must be a positive length or None, got {token_scale!r}")
         self.token_scale = None if token_scale is None else float(token_scale)
         self.energy_context = _check_choice("energy context", energy_context, ENERGY_CONTEXTS)
+        if isinstance(cutoff_plateau, bool) or not isinstance(cutoff_plateau, (int, float)) or not 0 <= cutoff_plateau < 1:
+            raise ValueError(f"cutoff_plateau must be a fraction of the range in [0, 1), got {cutoff_plateau!r}")
+        self.cutoff_plateau = float(cutoff_plateau)
         if not damping_floor >= 0 or (damping_floor > 0 and self.structure != "matched"):
             raise ValueError(f"damping_floor must be ≥ 0 and needs structure 'matched', got {damping_floor!r}")
         self.damping_floor = float(damping_floor)
@@ -215,6 +222,7 @@ class PortHamiltonianPolicy(nn.Module):
             "norm_offset": self.norm_offset,
             "token_scale": self.token_scale,
             "energy_context": self.energy_context,
+            "cutoff_plateau": self.cutoff_plateau,
             "damping_floor": self.damping_floor,
             "own_gains": self.own_gains,
         }
@@ -320,7 +328,9 @@ class PortHamiltonianPolicy(nn.Module):
             energy = paper_energy_tokens(rj, self.norm_offset)
         else:
             anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
-            energy = matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset)
+            energy = matched_energy_tokens(
+                rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset, self.cutoff_plateau
+            )
         if self.token_scale is not None:
             rj = rj.with_features(squash_tokens(rj.features, self.token_scale))
             if energy is not None:

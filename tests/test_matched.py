@@ -207,6 +207,35 @@ def test_pairwise_energy_is_continuous_as_an_edge_appears(backbone, task):
 
 
 @pytest.mark.parametrize("task", TIME_VARYING)
+def test_cutoff_plateau_sets_where_the_pair_terms_start_to_fade(task):
+    """Slot weights of a neighbour at 0.625 and 0.9 of the range, by hand:
+    c = ½(1 + cos(π (s − h)/(1 − h))) past the plateau h, 1 before it, with s the distance
+    smoothed by the head's norm offset δ = 1e-3 (sqrt(d² + δ)) over the range."""
+    import math
+
+    radius = create_task(task).communication_range
+
+    def cutoff(fraction: float, plateau: float) -> float:
+        scaled = math.sqrt((fraction * radius) ** 2 + 1e-3) / radius
+        return 1.0 if scaled < plateau else 0.5 * (1 + math.cos(math.pi * (scaled - plateau) / (1 - plateau)))
+
+    expected = {plateau: [cutoff(0.625, plateau), cutoff(0.9, plateau)] for plateau in (0.5, 0.8)}
+    assert expected[0.8][0] == 1.0 and expected[0.5][0] < 0.9  # inside the wider plateau only
+    for plateau, weights in expected.items():
+        policy = matched_policy("self_attention", task, 4, seed=3, cutoff_plateau=plateau)
+        assert policy.config["cutoff_plateau"] == plateau
+        state, goal = random_states(policy, batch=2, seed=3)
+        for trial, fraction in enumerate((0.625, 0.9)):
+            state[trial, :, :2] = torch.tensor([[0.0, 0.0], [fraction * radius, 0.0], [40.0, 0.0], [80.0, 0.0]], dtype=torch.float64)
+        with torch.no_grad():
+            _, energy = policy.token_sets(state, goal)
+        got = energy.weight.view(2, 4, -1)[:, 0, 1]  # ego 0 of each team, slot 1: robot 1
+        assert torch.allclose(got, torch.tensor(weights, dtype=got.dtype), atol=1e-9), (plateau, got)
+    with pytest.raises(ValueError, match="cutoff_plateau must be a fraction of the range"):
+        lemurs.create_policy("self_attention", task, cutoff_plateau=1.0)
+
+
+@pytest.mark.parametrize("task", TIME_VARYING)
 def test_pairwise_energy_keeps_the_guarantees_and_deploys(task):
     policy = matched_policy("self_attention", task, 12, seed=5, energy_context="pairwise")
     state, goal = random_states(policy, batch=2, seed=5)

@@ -44,6 +44,8 @@ class LemursModule(pl.LightningModule):
         token_scale: squash the backbones' input tokens to at most this length (``None``: off).
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
             (pairwise keeps H continuous as a time-varying graph's edges change).
+        cutoff_plateau: matched only, on distance-based graphs: the fraction of the range over
+            which the potential's pair terms keep full weight before fading out (default 0.5).
         damping_floor: matched only, a constant added to every robot's own velocity damping.
         own_gains: matched only, every robot's own learned spring to its goal and damping
             (two scalars shared by all robots, :class:`~lemurs.head.PortHamiltonianPolicy`).
@@ -96,6 +98,7 @@ class LemursModule(pl.LightningModule):
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
         token_scale: Optional[PositiveFloat] = None,
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
+        cutoff_plateau: float = 0.5,
         damping_floor: float = 0.0,
         own_gains: bool = False,
         compile: bool = False,
@@ -131,6 +134,7 @@ class LemursModule(pl.LightningModule):
             anchor=anchor,
             token_scale=token_scale,
             energy_context=energy_context,
+            cutoff_plateau=cutoff_plateau,
             damping_floor=damping_floor,
             own_gains=own_gains,
             compile=compile,
