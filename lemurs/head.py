@@ -107,9 +107,8 @@ class PortHamiltonianPolicy(nn.Module):
             neighbour entering or leaving a time-varying graph changes no other slot's energy
             term (with the range fade-out of the matched head, H stays continuous as edges
             change, for any backbone). Backbones that work at any team size only.
-        cutoff_plateau: matched only, distance-based graphs: the fraction ``h`` of the range over
-            which the pair terms of ``U`` keep their full weight before fading to 0 at the range
-            (:func:`~lemurs.neighbourhood.range_cutoff`; default 0.5).
+        cutoff_plateau: matched only, distance-based graphs: the fraction of the range over which
+            the pair terms of ``U`` keep full weight before fading out (:func:`~lemurs.neighbourhood.range_cutoff`).
         damping_floor: matched only: ``c ≥ 0`` added to every robot's own velocity damping,
             ``R_vv + c I`` (still PSD), so no robot is left undamped where the learned ``R`` is ~0.
         own_gains: matched only: two learned scalars shared by every robot, a spring to its own
@@ -328,9 +327,7 @@ class PortHamiltonianPolicy(nn.Module):
             energy = paper_energy_tokens(rj, self.norm_offset)
         else:
             anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
-            energy = matched_energy_tokens(
-                rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset, self.cutoff_plateau
-            )
+            energy = matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset, self.cutoff_plateau)
         if self.token_scale is not None:
             rj = rj.with_features(squash_tokens(rj.features, self.token_scale))
             if energy is not None:
