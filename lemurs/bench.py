@@ -30,6 +30,7 @@ SUITES: dict[str, str] = {
     "evaluate": "lemurs.benchmarks.evaluate",
     "closed-loop": "lemurs.benchmarks.closed_loop",
     "euler-energy": "lemurs.benchmarks.euler_energy",
+    "expert-terms": "lemurs.benchmarks.expert_terms",
 }
 
 

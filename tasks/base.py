@@ -17,7 +17,7 @@ trajectories are time first, ``[samples, batch, robots, 4]``.
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, Callable, ClassVar
 
 import torch
 from torch import Tensor
@@ -255,9 +255,15 @@ class Task:
             raise ValueError(f"{self.name}: {what} must be [batch, robots, 4], got {list(state.shape)}")
 
     def simulate_expert(
-        self, state: Tensor, goal: Tensor, steps: int, progress: bool | str = False
+        self,
+        state: Tensor,
+        goal: Tensor,
+        steps: int,
+        progress: bool | str = False,
+        control: Callable[[Tensor, Tensor], Tensor] | None = None,
     ) -> Tensor:
-        """Euler integration of the expert closed loop with the task's step T.
+        """Euler integration of the expert closed loop with the task's step T (or of the loop
+        closed by ``control(state, goal) → [B, n, 2]`` in place of :meth:`expert_control`).
 
         x_{k+1} = x_k + T · [v_k, u(x_k)], the graph recomputed from x_k at every step
         (time-varying tasks; the ring is cached). Vectorised over teams and robots.
@@ -281,8 +287,8 @@ class Task:
             from tqdm.auto import tqdm
 
             iterator = tqdm(iterator, desc=progress if isinstance(progress, str) else self.name, delay=0.5, leave=False)
+        controller = self.expert_control if control is None else control
         for index in iterator:
-            control = self.expert_control(current, goal)
-            current = current + self.step * robot_dynamics(current, control)
+            current = current + self.step * robot_dynamics(current, controller(current, goal))
             trajectory[index + 1] = current
         return trajectory

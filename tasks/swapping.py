@@ -112,22 +112,32 @@ class SwappingTask(Task):
         keep = source < target
         return source[keep], target[keep]
 
-    def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
-        """The ``release`` or ``paper`` swapping expert (equations in the class docstring).
-
-        Vectorised over an edge list: each undirected non-self edge (a, b) is evaluated once
-        with z = p_b − p_a and scattered with ``index_add_`` to both ends — the release term
-        is symmetric in z (w_ab = w_ba), the paper term antisymmetric.
+    def goal_control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """The experts' spring and damper, ``−c1 (p_i − p̄_i) − c2 v_i``: the gradient of a
+        potential plus velocity damping, the matched head's form (spec §3.1).
 
         Shapes:
             state, goal: ``[B, n, 4]`` → ``[B, n, 2]``
         """
         self._check_state(state)
         self._check_state(goal, "goal")
+        return -self.position_gain * (state[..., :2] - goal[..., :2]) - self.velocity_gain * state[..., 2:]
+
+    def pair_control(self, state: Tensor) -> Tensor:
+        """The experts' pair term ``Σ_j w_ij`` (``release``) or ``Σ_j z_ij / sqrt(1 + σ‖z‖²)``
+        (``paper``), over the graph's non-self edges (equations in the class docstring).
+
+        Vectorised over an edge list: each undirected non-self edge (a, b) is evaluated once
+        with z = p_b − p_a and scattered with ``index_add_`` to both ends — the release term
+        is symmetric in z (w_ab = w_ba: both robots are pushed the same way, which no pair
+        potential does), the paper term antisymmetric (the gradient of Σ 10 sqrt(1 + σ‖z‖²)).
+
+        Shapes:
+            state: ``[B, n, 4]`` → ``[B, n, 2]``
+        """
+        self._check_state(state)
         batch, robots, _ = state.shape
         position = state[..., :2]
-        velocity = state[..., 2:]
-        control = -self.position_gain * (position - goal[..., :2]) - self.velocity_gain * velocity
         first, second = self._neighbour_pairs(state)
         flat_position = position.reshape(-1, 2)
         offset = flat_position.index_select(0, second) - flat_position.index_select(0, first)  # z, [E, 2]
@@ -144,4 +154,12 @@ class SwappingTask(Task):
             term = offset / root
             interaction.index_add_(0, first, term)
             interaction.index_add_(0, second, -term)
-        return control + interaction.reshape(batch, robots, 2)
+        return interaction.reshape(batch, robots, 2)
+
+    def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """The ``release`` or ``paper`` swapping expert: :meth:`goal_control` + :meth:`pair_control`.
+
+        Shapes:
+            state, goal: ``[B, n, 4]`` → ``[B, n, 2]``
+        """
+        return self.goal_control(state, goal) + self.pair_control(state)

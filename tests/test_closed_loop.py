@@ -360,3 +360,21 @@ def test_euler_energy_bench_writes_its_table(tmp_path, capsys):
     assert code == 0 and "rising_at_edge_changes" in capsys.readouterr().out
     (row,) = json.loads(out.read_text())["rows"]
     assert row["task"] == "fixed_swapping" and row["division"] == 1 and 0.9 < row["h_nonincreasing"] < 1.0
+
+
+def test_expert_terms_bench_separates_the_pair_terms(tmp_path, capsys):
+    """``lemurs bench expert-terms``: the paper pair term is a potential's (no net push on the
+    team), the release one drives the centroid; dropping it leaves the expert's final distance."""
+    from lemurs.bench import main
+
+    out = tmp_path / "terms.json"
+    code = main(["expert-terms", "--tasks", "time_varying_swapping", "--robots", "4", "12", "--trials", "2", "--json", str(out)])
+    assert code == 0 and "pair_sum" in capsys.readouterr().out
+    rows = {(row["variant"], row["robots"]): row for row in json.loads(out.read_text())["rows"]}
+    assert set(rows) == {("release", 4), ("release", 12), ("paper", 4), ("paper", 12)}
+    for n in (4, 12):
+        assert rows["paper", n]["pair_sum"] < 1e-5 * rows["paper", n]["pair_term"]
+        assert rows["release", n]["pair_sum"] > 0.5 * rows["release", n]["pair_term"] > 0
+        assert rows["release", n]["loss_per_robot"] > 0
+    assert rows["release", 4]["growth"] == 1.0
+    assert abs(rows["release", 4]["final_without"] - rows["release", 4]["final_expert"]) < 0.05

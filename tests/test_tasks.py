@@ -407,6 +407,45 @@ def test_swapping_interaction_ranges():
     assert torch.all(control >= 0)
 
 
+@pytest.mark.parametrize("name", SWAPPING)
+def test_swapping_expert_is_goal_control_plus_pair_control(name):
+    """The split the matched head is measured against (``lemurs bench expert-terms``): the spring
+    and damper by hand, the paper pair term the gradient of Σ 10 sqrt(1 + 0.1‖z‖²) (autograd of
+    that potential, written here), the release pair term the same on both robots of a pair."""
+    state = team([(0, 0), (1.0, -0.5), (4.0, 4.0), (4.5, 4.5)], [(0.2, 0), (0, -0.4), (0, 0), (1, 1)])
+    goal = goals([(1, 1), (0, 0), (3, 3), (5, 5)])
+    for variant in ("release", "paper"):
+        task = create_task(name, robots=4, variant=variant)
+        spring = task.goal_control(state, goal)
+        # −0.8 (p − p̄) − v, robot 0: −0.8 (−1, −1) − (0.2, 0) = (0.6, 0.8)
+        assert torch.allclose(spring[0, 0], torch.tensor([0.6, 0.8]), atol=1e-6)
+        assert torch.equal(spring + task.pair_control(state), task.expert_control(state, goal))
+    paper = create_task(name, robots=4, variant="paper")
+    position = state[0, :, :2].clone().requires_grad_(True)
+    source, target = paper._neighbour_pairs(state)
+    offset = position[target] - position[source]
+    potential = (10.0 * torch.sqrt(1.0 + 0.1 * offset.pow(2).sum(-1))).sum()
+    (gradient,) = torch.autograd.grad(potential, position)
+    assert torch.allclose(paper.pair_control(state)[0], -gradient, atol=1e-5)  # −∇ of a potential: attraction
+    release = create_task(name, robots=4).pair_control(team([(0, 0), (1.0, -0.5)]))
+    # w = z ⊙ z / (‖z‖_σ sqrt(1 + 0.1‖z‖²)), z = (1, −0.5): ‖z‖² = 1.25, root = √1.125,
+    # ‖z‖_σ = 1.25 / (√1.125 + 1) = 0.6066017; w = (1, 0.25) / (0.6066017 · 1.0606602)
+    expected = torch.tensor([1.0, 0.25]) / (0.6066017178 * 1.0606601718)
+    assert torch.allclose(release[0, 0], expected, atol=1e-5) and torch.equal(release[0, 0], release[0, 1])
+
+
+def test_simulate_expert_with_another_control():
+    """``control=`` closes the loop with it: a lone robot under u = −p − v, Euler by hand."""
+    task = create_task("time_varying_swapping", robots=2)
+    state = team([(1.0, 0.0), (10.0, 10.0)])
+    goal = goals([(0.0, 0.0), (10.0, 10.0)])
+    trajectory = task.simulate_expert(state, goal, 2, control=lambda x, g: -(x[..., :2] - g[..., :2]) - x[..., 2:])
+    # x1 = (1 + 0.04·0, v = 0 + 0.04·(−1)) = (1, −0.04); x2 = (1 − 0.0016, −0.04 + 0.04·(−1 + 0.04))
+    assert torch.allclose(trajectory[1, 0, 0], torch.tensor([1.0, 0.0, -0.04, 0.0]))
+    assert torch.allclose(trajectory[2, 0, 0], torch.tensor([0.9984, 0.0, -0.0784, 0.0]))
+    assert torch.equal(trajectory[:, 0, 1], state[0, 1].expand(3, 4))
+
+
 # Flocking, configuration D: p = (0, 0), (0.9, 0), (5, 5); v = (0.1, 0), (−0.1, 0.2), (0, 0.5).
 # Pair 0-1: ‖z‖_σ = (√1.081 − 1)/0.1 = 0.3971126; r_σ = 0.6957936, d_σ = 0.4880885;
 # a = ρ_h(0.5707368) = 0.5573318; φ(s − d_σ) = 5σ₁(−0.0909759) = −0.4529862;
