@@ -46,6 +46,17 @@ def median_time(function: Callable[[], Any], repeats: int = 5, warmup: int = 1) 
     return statistics.median(times), times
 
 
+def profile_table(function: Callable[[], Any], calls: int = 1, rows: int = 20) -> str:
+    """Where ``calls`` runs of ``function()`` spend their time: ``torch.profiler`` operators by
+    self CPU time, the top ``rows``."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as profiler:
+        for _ in range(max(calls, 1)):
+            function()
+    return profiler.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
 def peak_rss_mb() -> float:
     """Peak resident memory of this process so far, in MiB (Linux reports KiB)."""
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -110,14 +110,9 @@ def measure_backbone(
     row.update(reference_columns(policy.backbone_name, batch, robots, window, row["ms"]))
     row["threads"] = torch.get_num_threads()
     if profile:
-        from torch.profiler import ProfilerActivity
-        from torch.profiler import profile as torch_profile
+        from lemurs.bench import profile_table
 
-        with torch_profile(activities=[ProfilerActivity.CPU]) as profiler:
-            for _ in range(max(repeats, 1)):
-                step()
-        table = profiler.key_averages().table(sort_by="self_cpu_time_total", row_limit=20)
-        row["profile"] = f"{policy.backbone_name}, {max(repeats, 1)} steps:\n{table}"
+        row["profile"] = f"{policy.backbone_name}, {max(repeats, 1)} steps:\n{profile_table(step, repeats)}"
     return row
 
 

@@ -17,7 +17,8 @@ adds the eager rollout with every encoder called once on the whole padded token 
 egos), with ``grouping_speedup`` = ungrouped / default. ``--token-major-too`` adds the eager
 rollout with the width groups' self-attention kept in the ``[N, S, F]`` layout
 (``ego_last_layout(allowed=False)``), alternating with the default (ego-last inside the
-groups), with ``ego_last_speedup`` = token-major / default.
+groups), with ``ego_last_speedup`` = token-major / default. ``--profile`` prints where one
+more rollout of each case spends its time (``torch.profiler``, operators by self CPU time).
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--token-major-too", action="store_true", help="also time eager with the groups' attention kept [N, S, F], interleaved"
     )
+    parser.add_argument("--profile", action="store_true", help="print a torch.profiler table of one more rollout per case")
     parser.add_argument("--in-process", action="store_true", help="run every case in this process (RSS accumulates)")
 
 
@@ -65,6 +67,7 @@ def _alternate(variants: dict[str, Callable[[], None]], repeats: int) -> dict[st
 def measure_case(
     task_name: str, robots: int, steps: int, teams: int, backbone: str, checkpoint: str | None, threads: int, repeats: int,
     compile: bool = False, eager_too: bool = False, ungrouped_too: bool = False, token_major_too: bool = False,
+    profile: bool = False,
 ) -> dict[str, Any]:  # fmt: skip
     """Time one no-grad rollout case in this process."""
     import statistics
@@ -137,6 +140,10 @@ def measure_case(
         extra.update(token_major_seconds=token_major, ego_last_speedup=token_major / median)
     else:
         median, times = median_time(rollout, repeats=repeats, warmup=1 if robots <= 64 and not compile else 0)
+    if profile:
+        from lemurs.bench import profile_table
+
+        extra["profile"] = f"{task.name}, n = {robots}, one rollout of {steps} steps:\n{profile_table(rollout)}"
     trajectory = final["trajectory"]
     return {
         "task": task.name,
@@ -167,6 +174,10 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
     for task in [TASKS.resolve(name) for name in args.tasks]:
         for robots in args.robots:
             arguments = (task, robots, args.steps, args.teams, backbone, args.checkpoint, args.threads, args.repeats,
-                         args.compile, args.eager_too, args.ungrouped_too, args.token_major_too)  # fmt: skip
-            rows.append(run_case(measure_case, arguments, f"rollout {task} n={robots}", args.in_process))
+                         args.compile, args.eager_too, args.ungrouped_too, args.token_major_too, args.profile)  # fmt: skip
+            row = run_case(measure_case, arguments, f"rollout {task} n={robots}", args.in_process)
+            profile = row.pop("profile", None)
+            if profile:
+                print(profile)
+            rows.append(row)
     return rows
