@@ -32,6 +32,11 @@ $lemurs bench closed-loop --sweep sweeps/closed_loop_large_teams --json docs/res
 # teams of 64 (the fixed-swapping default) and teams of 32 on time-varying swapping
 $lemurs sweep configs/sweeps/closed_loop_larger_teams.yaml --sweep-dir sweeps/closed_loop_larger_teams
 $lemurs bench closed-loop --sweep sweeps/closed_loop_larger_teams --json docs/results/closed_loop/larger-teams.json
+# what the matched head can represent of the swapping experts, and time-varying swapping on the
+# paper expert's demonstrations (its pair term a potential's)
+$lemurs bench expert-terms --json docs/results/closed_loop/expert-terms.json
+$lemurs sweep configs/sweeps/closed_loop_tv_paper_expert.yaml --sweep-dir sweeps/closed_loop_tv_paper_expert
+$lemurs bench closed-loop --sweep sweeps/closed_loop_tv_paper_expert --json docs/results/closed_loop/tv-paper-expert.json
 # the examples: time-varying swapping from the tracking study, flocking from its floor study,
 # fixed swapping from the default recipe's runs in the larger-team study
 .venv/bin/python scripts/export_pretrained.py outputs/pretrained-tracking sweeps/closed_loop_tracking sweeps/closed_loop_flocking_floor
