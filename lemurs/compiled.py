@@ -8,7 +8,9 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 operators), traced whole (``fullgraph=True``). Time-varying graphs are rebuilt eagerly at every
 evaluation (as in eager) and their padded neighbourhoods, bucketed to an even number of slots
 (:func:`bucketed_slots`), handed to the compiled function; graphs are static, one per batch
-size, team size and slot bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process.
+size, team size and slot bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process. A
+short Euler rollout on a fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps)
+is compiled whole instead, one call for the window (:func:`euler_window`).
 
 Each policy checks the compiled path once per grad mode, on its first rollout (or on the first
 training batch, :func:`check_training_loss`): the loss — or the rollout — and the parameter
@@ -56,6 +58,12 @@ DYNAMIC_SHAPES: bool | None = False
 #: Graphs one compiled field may hold (dynamo's per-function limit, shared by all policies).
 RECOMPILE_LIMIT = 64
 DEFAULT_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "lemurs", "inductor")
+#: Longest Euler rollout on a fixed graph compiled as one graph (:func:`euler_window`): a
+#: training window (4 steps by default) is one call instead of one per step, so the guards, the
+#: wrappers and the integrator's Python run once and Inductor fuses across the steps (measured
+#: 1.17-1.35x per training step, batch 100, n = 4; docs/benchmarks.md). Longer rollouts (the
+#: closed-loop validation, evaluation) keep one compiled call per step.
+UNROLL_MAX_STEPS = 8
 
 
 class CompileFallbackWarning(UserWarning):
@@ -64,11 +72,16 @@ class CompileFallbackWarning(UserWarning):
 
 @dataclass
 class CompiledState:
-    """What one policy's compiled path knows: its compiled fields, the grad modes already
-    checked against eager, and why it fell back (``None`` while it has not)."""
+    """What one policy's compiled path knows: its compiled fields and windows, the grad modes
+    already checked against eager (per step and as windows), and why it fell back (``None``
+    while it has not)."""
 
     fields: dict[str, Callable[..., Tensor]] = field(default_factory=dict)
     checked: set[bool] = field(default_factory=set)
+    windows_checked: set[bool] = field(default_factory=set)
+    loss_checked: bool = False  # the training loss of one batch (check_training_loss)
+    exercised: set[str] = field(default_factory=set)  # "field", "window": what a check ran compiled
+    windows: bool = True  # False: every rollout one compiled call per step (benchmarks' A/B)
     fallback: str | None = None
     forced: str | None = None  # "eager" or "compiled" while a check runs one of them
 
@@ -128,19 +141,55 @@ def closed_loop_field(
 
 
 def compiled_field(policy: Any, dynamics: str) -> Callable[..., Tensor]:
-    """``torch.compile(fullgraph=True, dynamic=True)`` of :func:`closed_loop_field` for this
-    policy and dynamics (built once, kept in its :class:`CompiledState`)."""
+    """:func:`compile_function` of :func:`closed_loop_field` for this policy and dynamics (built
+    once, kept in its :class:`CompiledState`)."""
     fields = compiled_state(policy).fields
     if dynamics not in fields:
-        use_inductor_cache()
 
         def field_of(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor) -> Tensor:
             return closed_loop_field(policy, dynamics, state, goal, member, mask, weight)
 
-        dynamo = torch._dynamo.config
-        dynamo.recompile_limit = max(dynamo.recompile_limit, RECOMPILE_LIMIT)
-        fields[dynamics] = torch.compile(field_of, fullgraph=True, dynamic=DYNAMIC_SHAPES)
+        fields[dynamics] = compile_function(field_of)
     return fields[dynamics]
+
+
+def compile_function(function: Callable[..., Tensor]) -> Callable[..., Tensor]:
+    """``torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)`` with Inductor's
+    on-disk cache and :data:`RECOMPILE_LIMIT`: the one place the head is compiled."""
+    use_inductor_cache()
+    dynamo = torch._dynamo.config
+    dynamo.recompile_limit = max(dynamo.recompile_limit, RECOMPILE_LIMIT)
+    return torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)
+
+
+def euler_window(
+    policy: Any, dynamics: str, start: Tensor, goal: Tensor, times: Tensor, member: Tensor, mask: Tensor, weight: Tensor
+) -> Tensor:
+    """Euler steps ``x_{k+1} = x_k + (t_{k+1} − t_k) f(x_k)`` of :func:`closed_loop_field` on one
+    fixed neighbourhood, over the grid ``times`` (as torchdiffeq's ``euler`` on that grid).
+
+    Shapes:
+        start, goal: ``[B, n, 4]``; times: ``[K + 1]``; output: ``[K + 1, B, n, 4]``
+    """
+    states = [start]
+    for index in range(times.shape[0] - 1):
+        step = times[index + 1] - times[index]
+        states.append(states[-1] + step * closed_loop_field(policy, dynamics, states[-1], goal, member, mask, weight))
+    return torch.stack(states)
+
+
+def compiled_window(policy: Any, dynamics: str) -> Callable[..., Tensor]:
+    """:func:`compile_function` of :func:`euler_window` for this policy and dynamics (one graph
+    per number of steps, batch and team size; kept in its :class:`CompiledState`)."""
+    fields = compiled_state(policy).fields
+    key = f"window/{dynamics}"
+    if key not in fields:
+
+        def window_of(start: Tensor, goal: Tensor, times: Tensor, member: Tensor, mask: Tensor, weight: Tensor) -> Tensor:
+            return euler_window(policy, dynamics, start, goal, times, member, mask, weight)
+
+        fields[key] = compile_function(window_of)
+    return fields[key]
 
 
 def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -254,13 +303,19 @@ def compare_with_eager(policy: Any, loss_of: Callable[[], Tensor]) -> str | None
     return None
 
 
-def check(policy: Any, loss_of: Callable[[], Tensor]) -> bool:
-    """Check the compiled path on ``loss_of`` once for the current grad mode; ``True`` while
-    the policy runs compiled. A compile error or a mismatch falls back to eager."""
+def check(policy: Any, loss_of: Callable[[], Tensor], kind: str | None = "field") -> bool:
+    """Check the compiled path on ``loss_of`` once for the current grad mode and ``kind``
+    (``"field"``: one compiled call per step; ``"window"``: a short rollout as one
+    :func:`euler_window`; ``None``: a training loss, whichever its rollouts use); ``True`` while
+    the policy runs compiled. What the check ran compiled counts as checked. A compile error or
+    a mismatch falls back to eager."""
     state = compiled_state(policy)
     grad_mode = torch.is_grad_enabled()
-    if state.fallback is not None or grad_mode in state.checked:
+    checked = {"field": state.checked, "window": state.windows_checked}
+    done = state.loss_checked if kind is None else grad_mode in checked[kind]
+    if state.fallback is not None or done:
         return state.fallback is None
+    state.exercised = set()
     try:
         problem = compare_with_eager(policy, loss_of)
     except Exception as error:  # noqa: BLE001 - any compile or runtime failure means eager
@@ -268,7 +323,9 @@ def check(policy: Any, loss_of: Callable[[], Tensor]) -> bool:
     if problem is not None:
         fall_back(policy, problem)
         return False
-    state.checked.add(grad_mode)
+    for exercised in state.exercised | ({kind} if kind is not None else set()):
+        checked[exercised].add(grad_mode)
+    state.loss_checked = state.loss_checked or kind is None
     return True
 
 
@@ -276,7 +333,7 @@ def check_training_loss(policy: Any, loss_of: Callable[[], Tensor]) -> bool:
     """The start-up check of training: ``loss_of()`` (the loss of one batch) and its parameter
     gradients, compiled against eager (once; later calls return at once)."""
     with torch.enable_grad():
-        return check(policy, loss_of)
+        return check(policy, loss_of, None)
 
 
 def rollout(
@@ -286,9 +343,14 @@ def rollout(
     dynamics: str,
     integrate: Callable[[nn.Module], Tensor],
     eager_field: Callable[[], nn.Module],
+    euler_times: Tensor | None = None,
 ) -> Tensor:
     """A rollout of a ``compile=True`` policy: ``integrate(field)`` with the compiled field once
     it is checked, else with ``eager_field()`` (the head's :class:`~lemurs.head.ClosedLoop`).
+
+    ``euler_times``: the time grid where the caller integrates by plain Euler (no adjoint); a
+    fixed graph and at most :data:`UNROLL_MAX_STEPS` steps then run as one compiled
+    :func:`euler_window`.
 
     The first rollout per grad mode checks the field at its start (one evaluation, so the
     check does not depend on the rollout's length, over which float rounding compounds):
@@ -301,16 +363,32 @@ def rollout(
             return eager_field()
         return CompiledClosedLoop(policy, goal, dynamics)
 
+    steps = 0 if euler_times is None else euler_times.shape[0] - 1
+    window = state.windows and 1 <= steps <= UNROLL_MAX_STEPS and not policy.task_for(start.shape[1]).time_varying
+
+    def run(field: nn.Module) -> Tensor:
+        if isinstance(field, CompiledClosedLoop):
+            state.exercised.add("window" if window else "field")
+        if not (window and isinstance(field, CompiledClosedLoop)):
+            return integrate(field)
+        member, mask, weight = policy.neighbourhoods(start)
+        first = start.detach().requires_grad_(True) if torch.is_grad_enabled() and not start.requires_grad else start
+        return compiled_window(policy, dynamics)(first, goal, euler_times, member, mask, weight)
+
     def field_at_start() -> Tensor:
         value = current_field()(torch.zeros((), dtype=start.dtype), start)
         return value.pow(2).mean() if torch.is_grad_enabled() else value
 
+    def whole_window() -> Tensor:
+        value = run(current_field())
+        return value.pow(2).mean() if torch.is_grad_enabled() else value
+
     if state.forced is None:
-        check(policy, field_at_start)
+        check(policy, whole_window if window else field_at_start, "window" if window else "field")
     try:
-        return integrate(current_field())
+        return run(current_field())
     except Exception as error:  # noqa: BLE001 - e.g. a recompile that fails on new shapes
         if state.forced is not None or state.fallback is not None:
             raise
         fall_back(policy, f"failed ({type(error).__name__})")
-        return integrate(current_field())
+        return run(current_field())

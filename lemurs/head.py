@@ -505,7 +505,8 @@ class PortHamiltonianPolicy(nn.Module):
         if self.compile_enabled:
             from lemurs import compiled
 
-            return compiled.rollout(self, state, goal, dynamics, integrate, lambda: ClosedLoop(self, goal, dynamics))
+            euler = times if method == "euler" and not self.adjoint else None
+            return compiled.rollout(self, state, goal, dynamics, integrate, lambda: ClosedLoop(self, goal, dynamics), euler)
         return integrate(ClosedLoop(self, goal, dynamics))
 
     def dense_operators(self, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:

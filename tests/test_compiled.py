@@ -47,14 +47,16 @@ def assert_compiled_matches_eager(backbone: str, structure: str = "matched", tas
     with warnings.catch_warnings():
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
         fast_loss, fast_gradients = _loss_and_gradients(fast, state, goal)
-    assert compiled.compiled_state(fast).checked == {True} and compiled.compiled_state(fast).fallback is None
+    checks = compiled.compiled_state(fast)
+    kind = checks.checked if fast.task.time_varying else checks.windows_checked  # fixed graph: one window
+    assert kind == {True} and checks.fallback is None
     eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal)
     torch.testing.assert_close(fast_loss, eager_loss, rtol=1e-9, atol=0)
     for fast_gradient, eager_gradient in zip(fast_gradients, eager_gradients):
         torch.testing.assert_close(fast_gradient, eager_gradient, rtol=1e-8, atol=1e-12)
     with torch.no_grad():  # no-grad rollouts (validation, evaluation) run compiled too
         torch.testing.assert_close(fast.rollout(state, goal, WINDOW_STEPS), eager.rollout(state, goal, WINDOW_STEPS))
-    assert compiled.compiled_state(fast).checked == {True, False}
+    assert kind == {True, False}
 
 
 # -- no compile: the functional field and the fixed-size token graphs, every backbone -----------
@@ -74,6 +76,26 @@ def test_functional_field_matches_vector_field(backbone: str, structure: str) ->
     parameters = [state, *eager.parameters()]
     ours = torch.autograd.grad((field * probe).sum(), parameters, allow_unused=True)
     theirs = torch.autograd.grad((reference * probe).sum(), parameters, allow_unused=True)
+    for mine, expected in zip(ours, theirs):
+        if expected is None:
+            assert mine is None or not mine.any()
+        else:
+            torch.testing.assert_close(mine, expected, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("backbone", list_backbones())
+def test_euler_window_is_the_euler_rollout(backbone: str) -> None:
+    """``euler_window`` (a short rollout as one function, what a training window compiles to)
+    equals torchdiffeq's Euler over the eager vector field, values and parameter gradients."""
+    eager, _, state, goal = _pair(backbone, "matched")
+    times = torch.arange(WINDOW_STEPS + 1, dtype=state.dtype) * eager.task.step
+    member, mask, weight = eager.neighbourhoods(state)
+    window = compiled.euler_window(eager, "robots", state.requires_grad_(True), goal, times, member, mask, weight)
+    reference = eager.rollout(state, goal, WINDOW_STEPS)
+    torch.testing.assert_close(window, reference, rtol=1e-12, atol=1e-12)
+    parameters = list(eager.parameters())
+    ours = torch.autograd.grad(window[1:].pow(2).sum(), parameters, allow_unused=True)
+    theirs = torch.autograd.grad(reference[1:].pow(2).sum(), parameters, allow_unused=True)
     for mine, expected in zip(ours, theirs):
         if expected is None:
             assert mine is None or not mine.any()
@@ -130,10 +152,7 @@ def test_forced_mismatch_falls_back_to_eager_with_a_warning(monkeypatch: pytest.
     warning, the eager rollout returned, eager from then on."""
     eager, fast, state, goal = _pair("self_attention")
 
-    def wrong_field(policy, dynamics):
-        return lambda *inputs: 1.01 * compiled.closed_loop_field(policy, dynamics, *inputs)
-
-    monkeypatch.setattr(compiled, "compiled_field", wrong_field)
+    monkeypatch.setattr(compiled, "compile_function", lambda function: lambda *inputs: 1.01 * function(*inputs))
     with pytest.warns(compiled.CompileFallbackWarning, match="differs from eager") as caught:
         trajectory = fast.rollout(state, goal, WINDOW_STEPS)
     assert len(caught) == 1 and "\n" not in str(caught[0].message)
@@ -147,13 +166,13 @@ def test_forced_mismatch_falls_back_to_eager_with_a_warning(monkeypatch: pytest.
 def test_compile_error_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> None:
     eager, fast, state, goal = _pair("self_attention")
 
-    def broken_field(policy, dynamics):
-        def field(*inputs):
+    def broken(function):
+        def compiled_function(*inputs):
             raise RuntimeError("backend exploded\nsecond line")
 
-        return field
+        return compiled_function
 
-    monkeypatch.setattr(compiled, "compiled_field", broken_field)
+    monkeypatch.setattr(compiled, "compile_function", broken)
     with pytest.warns(compiled.CompileFallbackWarning, match="failed to compile .RuntimeError: backend exploded.") as caught:
         with torch.no_grad():
             trajectory = fast.rollout(state, goal, WINDOW_STEPS)
@@ -164,7 +183,7 @@ def test_compile_error_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_training_check_uses_the_loss_and_leaves_gradients_alone(monkeypatch: pytest.MonkeyPatch) -> None:
     """``check_training_loss`` compares the given loss; ``.grad`` stays as it was."""
-    monkeypatch.setattr(compiled, "compiled_field", lambda policy, dynamics: lambda *inputs: compiled.closed_loop_field(policy, dynamics, *inputs))
+    monkeypatch.setattr(compiled, "compile_function", lambda function: function)
     _, fast, state, goal = _pair("mlp", "paper")
     losses = []
 
@@ -214,9 +233,7 @@ def test_compiled_matches_eager_options_on_a_time_varying_graph(options: dict) -
 @pytest.fixture
 def uncompiled_field(monkeypatch: pytest.MonkeyPatch) -> None:
     """The compiled path's plumbing without the compile (seconds instead of minutes)."""
-    monkeypatch.setattr(
-        compiled, "compiled_field", lambda policy, dynamics: lambda *inputs: compiled.closed_loop_field(policy, dynamics, *inputs)
-    )
+    monkeypatch.setattr(compiled, "compile_function", lambda function: function)
 
 
 def test_training_step_checks_the_loss_once(uncompiled_field: None) -> None:
@@ -230,7 +247,8 @@ def test_training_step_checks_the_loss_once(uncompiled_field: None) -> None:
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
         warnings.filterwarnings("ignore", message=".*self.trainer.*")  # no Trainer: logging is a no-op
         loss = module.training_step(batch, 0)
-    assert compiled.compiled_state(module.policy).checked == {True}
+    checks = compiled.compiled_state(module.policy)
+    assert checks.loss_checked and checks.windows_checked == {True} and checks.checked == set()  # a window, fixed graph
     eager = LemursModule(backbone="gnn", structure="paper")
     eager.load_state_dict(module.state_dict())
     torch.testing.assert_close(loss, eager.compute_loss(batch, training=True)[0], rtol=1e-5, atol=0)
@@ -255,6 +273,26 @@ def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, t
     assert compiled_rows and all(row["fallback"] == "no" and row["compile_s"] > 0 and row["speedup"] > 0 for row in compiled_rows)
     if suite != "rollout":
         assert len(rows) == 2 * len(compiled_rows)  # eager beside every compiled row
+
+
+def test_windows_off_runs_one_compiled_call_per_step(uncompiled_field: None, tmp_path) -> None:
+    """``CompiledState.windows = False`` (the bench's ``--per-step-too``) keeps short rollouts on
+    the per-step path: the field is checked, no window; the bench reports both side by side."""
+    import json
+
+    from lemurs.bench import main as bench
+
+    _, fast, state, goal = _pair("mlp", "paper")
+    compiled.compiled_state(fast).windows = False
+    fast.rollout(state, goal, WINDOW_STEPS)
+    checks = compiled.compiled_state(fast)
+    assert checks.checked == {True} and checks.windows_checked == set()
+    output = tmp_path / "bench.json"
+    options = ["--backbones", "mlp", "--batch", "3", "--structures", "paper", "--warmup", "0", "--per-step-too"]
+    assert bench(["backbones", "--repeats", "1", "--in-process", "--json", str(output), "--compile", *options]) == 0
+    rows = {row["mode"]: row for row in json.loads(output.read_text())["rows"]}
+    assert set(rows) == {"eager", "compiled", "compiled per step"}
+    assert rows["compiled"]["window_speedup"] > 0 and rows["compiled per step"]["fallback"] == "no"
 
 
 @pytest.mark.slow

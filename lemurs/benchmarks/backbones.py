@@ -14,7 +14,9 @@ prints where the time of the steps goes (``torch.profiler``, operators by self C
 interleaved in the same process (so a shared machine slows both alike): rows per backbone,
 head structure (``--structures``), team size (``--robots``) and batch (``--batch``) with
 ``speedup`` over eager and, where the release has a figure, over the release; the compile
-(with the check against eager) is timed separately as ``compile_s``.
+(with the check against eager) is timed separately as ``compile_s``. ``--per-step-too`` adds the
+compiled head with one compiled call per Euler step (instead of the whole window as one,
+``lemurs.compiled.euler_window``), with ``window_speedup`` = per step / window.
 """
 
 from __future__ import annotations
@@ -39,6 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, nargs="+", default=[4], help="team sizes n (default 4)")
     parser.add_argument("--structures", nargs="+", default=["matched"], help="head structures (default matched)")
     parser.add_argument("--compile", action="store_true", help="also time the compiled head, interleaved with eager")
+    parser.add_argument(
+        "--per-step-too", action="store_true", help="with --compile: also time the compiled head with one call per Euler step"
+    )
     parser.add_argument("--window", type=int, default=5, help="samples per window, start included (default 5)")
     parser.add_argument("--task", default="fixed_swapping", help="task the windows come from (default fixed_swapping)")
     parser.add_argument("--warmup", type=int, default=2, help="untimed steps before timing (default 2)")
@@ -132,16 +137,25 @@ def reference_columns(backbone: str, batch: int, robots: int, window: int, ms: f
 
 
 def measure_compiled(
-    backbone: str, task: str, robots: int, batches: list[int], window: int, structure: str, threads: int, repeats: int, warmup: int
-) -> list[dict[str, Any]]:
-    """Eager and compiled training steps of ``backbone``, interleaved, for each batch size."""
+    backbone: str, task: str, robots: int, batches: list[int], window: int, structure: str, threads: int, repeats: int, warmup: int,
+    per_step_too: bool = False,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """Eager and compiled training steps of ``backbone``, interleaved, for each batch size
+    (``per_step_too``: also the compiled head with one call per Euler step instead of one
+    compiled window, :data:`lemurs.compiled.UNROLL_MAX_STEPS`)."""
     import torch
 
     from lemurs.bench import peak_rss_mb
     from lemurs.benchmarks.step_timing import compiled_fell_back, eager_and_compiled, interleaved_times, training_step
+    from lemurs.compiled import compiled_state
 
     torch.set_num_threads(threads)
     policies = eager_and_compiled(lambda compile: build_policy(backbone, task, robots, structure, compile))
+    if per_step_too:
+        per_step = build_policy(backbone, task, robots, structure, True)
+        per_step.load_state_dict(policies["eager"].state_dict())
+        compiled_state(per_step).windows = False
+        policies["compiled per step"] = per_step
     rows = []
     for batch in batches:
         start, goal = policies["eager"].task.sample_initial(batch, torch.Generator().manual_seed(0))
@@ -155,10 +169,12 @@ def measure_compiled(
                 "robots": robots, "window": window, "ms": times[mode]["ms"], "min_ms": times[mode]["min_ms"],
                 "cpu_ms": times[mode]["cpu_ms"],
             }  # fmt: skip
-            if mode == "compiled":
-                row["speedup"] = times["eager"]["ms"] / times["compiled"]["ms"]
-                row["compile_s"] = times["compiled"]["first_s"]
+            if mode != "eager":
+                row["speedup"] = times["eager"]["ms"] / times[mode]["ms"]
+                row["compile_s"] = times[mode]["first_s"]
                 row["fallback"] = compiled_fell_back(policy) or "no"
+            if mode == "compiled" and per_step_too:
+                row["window_speedup"] = times["compiled per step"]["ms"] / times["compiled"]["ms"]
             row.update(reference_columns(policy.backbone_name, batch, robots, window, times[mode]["ms"]))
             row.update(peak_rss_mb=peak_rss_mb(), threads=torch.get_num_threads())
             rows.append(row)
@@ -185,7 +201,8 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
         for robots in args.robots:
             if args.compile:
                 for structure in args.structures:
-                    arguments = (name, task, robots, args.batch, args.window, structure, args.threads, args.repeats, args.warmup)
+                    arguments = (name, task, robots, args.batch, args.window, structure, args.threads, args.repeats, args.warmup,
+                                 args.per_step_too)  # fmt: skip
                     rows += run_case(measure_compiled, arguments, f"backbone {name!r} {structure} n={robots}", args.in_process)
                 continue
             for batch in args.batch:

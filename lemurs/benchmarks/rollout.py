@@ -103,11 +103,11 @@ def measure_case(
             final["trajectory"] = which.rollout(state, goal, steps)
 
     if compile:
-        from lemurs.compiled import compiled_state
+        from lemurs.compiled import UNROLL_MAX_STEPS, compiled_state
 
         begin = time.perf_counter()
-        with torch.no_grad():
-            policy.rollout(state, goal, 2)
+        with torch.no_grad():  # as many steps as takes the timed rollouts' path (one window, or per step)
+            policy.rollout(state, goal, steps if steps <= UNROLL_MAX_STEPS else UNROLL_MAX_STEPS + 1)
         extra = {"compile_s": time.perf_counter() - begin, "fallback": compiled_state(policy).fallback or "no"}
     if compile and eager_too:
         eager = create_policy(**{**policy.config, "task": task})
