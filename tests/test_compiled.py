@@ -34,28 +34,30 @@ def _pair(backbone: str, structure: str = "matched", task: str = "fixed_swapping
     return eager, fast, state.double(), goal.double()
 
 
-def _loss_and_gradients(policy, state, goal):
-    trajectory = policy.rollout(state, goal, WINDOW_STEPS)
+def _loss_and_gradients(policy, state, goal, steps=WINDOW_STEPS):
+    trajectory = policy.rollout(state, goal, steps)
     loss = trajectory[1:].pow(2).sum((-1, -2)).mean()
     parameters = list(policy.parameters())
     gradients = torch.autograd.grad(loss, parameters, allow_unused=True)
     return loss, [torch.zeros_like(p) if g is None else g for p, g in zip(parameters, gradients)]
 
 
-def assert_compiled_matches_eager(backbone: str, structure: str = "matched", task: str = "fixed_swapping", **options):
+def assert_compiled_matches_eager(
+    backbone: str, structure: str = "matched", task: str = "fixed_swapping", steps: int = WINDOW_STEPS, **options
+):
     eager, fast, state, goal = _pair(backbone, structure, task, **options)
     with warnings.catch_warnings():
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
-        fast_loss, fast_gradients = _loss_and_gradients(fast, state, goal)
+        fast_loss, fast_gradients = _loss_and_gradients(fast, state, goal, steps)
     checks = compiled.compiled_state(fast)
     kind = checks.checked if fast.task.time_varying else checks.windows_checked  # fixed graph: one window
     assert kind == {True} and checks.fallback is None
-    eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal)
+    eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal, steps)
     torch.testing.assert_close(fast_loss, eager_loss, rtol=1e-9, atol=0)
     for fast_gradient, eager_gradient in zip(fast_gradients, eager_gradients):
         torch.testing.assert_close(fast_gradient, eager_gradient, rtol=1e-8, atol=1e-12)
     with torch.no_grad():  # no-grad rollouts (validation, evaluation) run compiled too
-        torch.testing.assert_close(fast.rollout(state, goal, WINDOW_STEPS), eager.rollout(state, goal, WINDOW_STEPS))
+        torch.testing.assert_close(fast.rollout(state, goal, steps), eager.rollout(state, goal, steps))
     assert kind == {True, False}
 
 
@@ -200,8 +202,9 @@ def test_training_check_uses_the_loss_and_leaves_gradients_alone(monkeypatch: py
 
 
 def test_compiled_matches_eager_small_case() -> None:
-    """One real compile in the default suite: a one-layer self-attention head, float64."""
-    assert_compiled_matches_eager("self_attention", backbone_options={"hidden_features": ()})
+    """One real compile in the default suite: a one-layer self-attention head, float64, a
+    two-step window (the cold compile grows with the steps of a window)."""
+    assert_compiled_matches_eager("self_attention", steps=2, backbone_options={"hidden_features": ()})
 
 
 @pytest.mark.slow
