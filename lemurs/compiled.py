@@ -355,6 +355,7 @@ def rollout(
     The first rollout per grad mode checks the field at its start (one evaluation, so the
     check does not depend on the rollout's length, over which float rounding compounds):
     with gradients, the mean square of ``f(x_0)`` and its parameter gradients; without, ``f(x_0)``.
+    The first window per grad mode is checked whole, the same way.
     """
     state = compiled_state(policy)
 
@@ -367,13 +368,13 @@ def rollout(
     window = state.windows and 1 <= steps <= UNROLL_MAX_STEPS and not policy.task_for(start.shape[1]).time_varying
 
     def run(field: nn.Module) -> Tensor:
-        if isinstance(field, CompiledClosedLoop):
-            state.exercised.add("window" if window else "field")
-        if not (window and isinstance(field, CompiledClosedLoop)):
+        if not isinstance(field, CompiledClosedLoop):
+            return integrate(field)
+        state.exercised.add("window" if window else "field")
+        if not window:
             return integrate(field)
         member, mask, weight = policy.neighbourhoods(start)
-        first = start.detach().requires_grad_(True) if torch.is_grad_enabled() and not start.requires_grad else start
-        return compiled_window(policy, dynamics)(first, goal, euler_times, member, mask, weight)
+        return compiled_window(policy, dynamics)(start, goal, euler_times, member, mask, weight)
 
     def field_at_start() -> Tensor:
         value = current_field()(torch.zeros((), dtype=start.dtype), start)
