@@ -43,8 +43,9 @@ def _loss_and_gradients(policy, state, goal, steps=WINDOW_STEPS):
 
 
 def assert_compiled_matches_eager(
-    backbone: str, structure: str = "matched", task: str = "fixed_swapping", steps: int = WINDOW_STEPS, **options
-):
+    backbone: str, structure: str = "matched", task: str = "fixed_swapping", steps: int = WINDOW_STEPS,
+    no_grad_too: bool = True, **options,
+):  # fmt: skip
     eager, fast, state, goal = _pair(backbone, structure, task, **options)
     with warnings.catch_warnings():
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
@@ -56,6 +57,8 @@ def assert_compiled_matches_eager(
     torch.testing.assert_close(fast_loss, eager_loss, rtol=1e-9, atol=0)
     for fast_gradient, eager_gradient in zip(fast_gradients, eager_gradients):
         torch.testing.assert_close(fast_gradient, eager_gradient, rtol=1e-8, atol=1e-12)
+    if not no_grad_too:
+        return
     with torch.no_grad():  # no-grad rollouts (validation, evaluation) run compiled too
         torch.testing.assert_close(fast.rollout(state, goal, steps), eager.rollout(state, goal, steps))
     assert kind == {True, False}
@@ -203,8 +206,9 @@ def test_training_check_uses_the_loss_and_leaves_gradients_alone(monkeypatch: py
 
 def test_compiled_matches_eager_small_case() -> None:
     """One real compile in the default suite: a one-layer self-attention head, float64, a
-    two-step window (the cold compile grows with the steps of a window)."""
-    assert_compiled_matches_eager("self_attention", steps=2, backbone_options={"hidden_features": ()})
+    two-step training window (the cold compile grows with the steps of a window; the no-grad
+    graphs are compiled in the slow matrix)."""
+    assert_compiled_matches_eager("self_attention", steps=2, no_grad_too=False, backbone_options={"hidden_features": ()})
 
 
 @pytest.mark.slow
