@@ -61,7 +61,7 @@ DEFAULT_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "lemurs", "induc
 #: Longest Euler rollout on a fixed graph compiled as one graph (:func:`euler_window`): a
 #: training window (4 steps by default) is one call instead of one per step, so the guards, the
 #: wrappers and the integrator's Python run once and Inductor fuses across the steps (measured
-#: 1.17-1.35x per training step, batch 100, n = 4; docs/benchmarks.md). Longer rollouts (the
+#: 1.1-1.4x per training step, batch 100, n = 4; docs/benchmarks.md). Longer rollouts (the
 #: closed-loop validation, evaluation) keep one compiled call per step.
 UNROLL_MAX_STEPS = 8
 
