@@ -97,9 +97,24 @@ def compiled_state(policy: Any) -> CompiledState:
 
 
 def use_inductor_cache() -> str:
-    """Point Inductor's on-disk cache at ``~/.cache/lemurs/inductor`` unless
-    ``TORCHINDUCTOR_CACHE_DIR`` is set; returns the folder."""
-    return os.environ.setdefault(CACHE_ENVIRONMENT, DEFAULT_CACHE)
+    """Point Inductor's on-disk cache at ``~/.cache/lemurs/inductor`` unless the user set
+    ``TORCHINDUCTOR_CACHE_DIR``; returns the folder.
+
+    Importing Lightning already asks Inductor for its folder, which writes torch's own default
+    (a temporary folder, emptied on reboot) into the environment: that value counts as unset."""
+    current = os.environ.get(CACHE_ENVIRONMENT)
+    if current is None or os.path.abspath(current) == _torch_default_cache():
+        os.environ[CACHE_ENVIRONMENT] = DEFAULT_CACHE
+    return os.environ[CACHE_ENVIRONMENT]
+
+
+def _torch_default_cache() -> str | None:
+    """The folder Inductor falls back to when ``TORCHINDUCTOR_CACHE_DIR`` is unset."""
+    try:
+        from torch._inductor.runtime.runtime_utils import default_cache_dir
+    except ImportError:
+        return None
+    return os.path.abspath(default_cache_dir())
 
 
 # ---------------------------------------------------------------------------------------

@@ -186,6 +186,22 @@ def test_compile_error_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> N
         torch.testing.assert_close(trajectory, eager.rollout(state, goal, WINDOW_STEPS))
 
 
+def test_inductor_cache_is_ours_unless_the_user_chose_one(monkeypatch: pytest.MonkeyPatch, tmp_path) -> None:
+    """Importing Lightning asks Inductor for its folder, which writes torch's temporary default
+    into the environment; the compiled head still caches under ``~/.cache/lemurs/inductor``,
+    and a folder the user set is kept."""
+    from torch._inductor.runtime.runtime_utils import cache_dir
+
+    monkeypatch.delenv(compiled.CACHE_ENVIRONMENT, raising=False)
+    torch_default = cache_dir()  # what `import lightning` does
+    assert torch_default != compiled.DEFAULT_CACHE
+    assert compiled.use_inductor_cache() == compiled.DEFAULT_CACHE
+    assert cache_dir() == compiled.DEFAULT_CACHE  # where Inductor now writes
+
+    monkeypatch.setenv(compiled.CACHE_ENVIRONMENT, str(tmp_path))
+    assert compiled.use_inductor_cache() == str(tmp_path)
+
+
 def test_training_check_uses_the_loss_and_leaves_gradients_alone(monkeypatch: pytest.MonkeyPatch) -> None:
     """``check_training_loss`` compares the given loss; ``.grad`` stays as it was."""
     monkeypatch.setattr(compiled, "compile_function", lambda function: function)
