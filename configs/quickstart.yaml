@@ -44,6 +44,7 @@ model:
   solver: euler
   adjoint: false
   lr: 0.01
+  compile: false             # measured: 2.2x faster once Inductor's cache is warm, 2.8x slower on a cold one (docs/benchmarks.md)
   loss: window
   closed_loop_robots: [4, 12]  # the closed-loop validation: 10 trials of 10 s per size
   closed_loop_trials: 10

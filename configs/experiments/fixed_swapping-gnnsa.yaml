@@ -11,6 +11,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
+  compile: true             # 4-5x per step (batch 100), 1-2.5 min cold compile: as the MLP, measured end to end (docs/benchmarks.md)
 data:
   task: fixed_swapping
   variant: release
