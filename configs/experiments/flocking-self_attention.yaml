@@ -23,6 +23,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
+  compile: true             # measured: 200 steps 159 s compiled (cache warm), 492 s cold, 334 s eager (docs/benchmarks.md)
   structure: matched
   anchor: deviation
   own_gains: false          # measured: on flocking the own spring costs collision margin

@@ -20,6 +20,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
+  compile: true             # measured: 2.6x faster over 10 000 steps, cold compile included (docs/benchmarks.md)
   structure: matched
   anchor: deviation
   own_gains: true           # every robot's own learned spring to its goal and damping
