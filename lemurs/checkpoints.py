@@ -42,13 +42,17 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
     return checkpoint
 
 
-def load_policy(path: str | os.PathLike) -> PortHamiltonianPolicy:
-    """The policy stored in ``path``, in eval mode, on the CPU."""
+def load_policy(path: str | os.PathLike, compile: bool = False) -> PortHamiltonianPolicy:
+    """The policy stored in ``path``, in eval mode, on the CPU.
+
+    ``compile``: its rollouts run compiled (``create_policy(..., compile=True)``, checked
+    against eager on the first rollout); an execution choice, not stored with the policy.
+    """
     checkpoint = read_checkpoint(path)
     config = dict(checkpoint["hyper_parameters"]["policy_config"])
     # checkpoints written before the matched structure existed hold the paper's head
     config.setdefault("structure", "paper")
-    policy = create_policy(**config)
+    policy = create_policy(**config, compile=compile)
     weights = {k[len(PREFIX) :]: v for k, v in checkpoint["state_dict"].items() if k.startswith(PREFIX)}
     missing, unexpected = policy.load_state_dict(weights, strict=False)
     if missing or unexpected:

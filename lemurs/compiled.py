@@ -96,6 +96,15 @@ def compiled_state(policy: Any) -> CompiledState:
     return _STATES[policy]
 
 
+def execution_path(policy: Any) -> str:
+    """How the policy's rollouts ran: ``"eager"``, ``"compiled"``, or ``"eager (compiled head
+    REASON)"`` after a fallback."""
+    if not getattr(policy, "compile_enabled", False):
+        return "eager"
+    reason = compiled_state(policy).fallback
+    return "compiled" if reason is None else f"eager (compiled head {reason})"
+
+
 def use_inductor_cache() -> str:
     """Point Inductor's on-disk cache at ``~/.cache/lemurs/inductor`` unless the user set
     ``TORCHINDUCTOR_CACHE_DIR``; returns the folder.

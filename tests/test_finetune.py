@@ -51,7 +51,8 @@ def test_finetune_lowers_the_objective_and_keeps_the_input(tmp_path) -> None:
     start = _short_policy(tmp_path)
     before = start.read_bytes()
     out = tmp_path / "tuned.ckpt"
-    assert main([str(start), "--out", str(out), "--steps", "6", "--lr", "0.02", "--robots", "4", "--trials", "4", "--tail", "0.2"]) == 0
+    arguments = ["--steps", "6", "--lr", "0.02", "--robots", "4", "--trials", "4", "--tail", "0.2", "--no-compile"]
+    assert main([str(start), "--out", str(out), *arguments]) == 0
     assert start.read_bytes() == before  # only read
     tuned, original = load_policy(out), load_policy(start)
     changed = [not torch.equal(a, b) for a, b in zip(tuned.state_dict().values(), original.state_dict().values())]
@@ -61,6 +62,7 @@ def test_finetune_lowers_the_objective_and_keeps_the_input(tmp_path) -> None:
     # where the tuned policy came from travels with it
     assert metadata["finetuned_from"] == str(start) and metadata["trained"] == {"run": "short-s3", "seed": 3}
     assert len(history) == 6 and all(math.isfinite(record["objective"]) for record in history)
+    assert metadata["rollouts"] == "eager"
     # the same starts, scored before and after: the tuned policy ends nearer its goals
     task = original.task
     state, goal = task.sample_initial(8, torch.Generator().manual_seed(5))
@@ -104,9 +106,46 @@ def test_finetune_stops_on_a_non_finite_objective_and_writes_nothing(tmp_path, c
         finetune(policy, steps=1, robots=[4], trials=2)
     start = save_policy(policy, tmp_path / "nan.ckpt")
     out = tmp_path / "tuned.ckpt"
-    assert main([str(start), "--out", str(out), "--steps", "1", "--trials", "2", "--robots", "4"]) == 2
+    assert main([str(start), "--out", str(out), "--steps", "1", "--trials", "2", "--robots", "4", "--no-compile"]) == 2
     assert "nothing was written" in capsys.readouterr().err
     assert not out.exists()
+
+
+def _tune(start, out, *extra: str) -> list[float]:
+    arguments = ["--steps", "3", "--lr", "0.02", "--robots", "4", "--trials", "2", "--tail", "0.2", *extra]
+    assert main([str(start), "--out", str(out), *arguments]) == 0
+    metadata = torch.load(out, weights_only=False)["hyper_parameters"]
+    return metadata["rollouts"], [record["objective"] for record in metadata["finetune_history"]]
+
+
+def test_compiled_tuning_follows_the_eager_one(tmp_path, monkeypatch, capsys) -> None:
+    """The default ``--compile`` path (its plumbing: ``∇H`` by ``torch.func.grad``, the check
+    against eager on the first rollout, the compile itself left out) tunes as eager does; the
+    checkpoint says which path ran and does not store the choice in the policy."""
+    from lemurs import compiled
+
+    monkeypatch.setattr(compiled, "compile_function", lambda function: function)
+    start = _short_policy(tmp_path)
+    eager_path, eager = _tune(start, tmp_path / "eager.ckpt", "--no-compile")
+    compiled_path, fast = _tune(start, tmp_path / "compiled.ckpt")
+    assert (eager_path, compiled_path) == ("eager", "compiled")
+    assert fast == pytest.approx(eager, rel=1e-5) and eager[-1] < eager[0]
+    assert '"rollouts": "compiled"' in capsys.readouterr().out
+    assert not load_policy(tmp_path / "compiled.ckpt").compile_enabled
+    # a time-varying graph rolls out eager unless --compile is given
+    varying = save_policy(
+        create_policy("self_attention", "time_varying_swapping", robots=4, task_options={"samples": 25}), tmp_path / "tv.ckpt"
+    )
+    assert _tune(varying, tmp_path / "tv-default.ckpt", "--steps", "1")[0] == "eager"
+    assert _tune(varying, tmp_path / "tv-compiled.ckpt", "--steps", "1", "--compile")[0] == "compiled"
+
+
+@pytest.mark.slow
+def test_compiled_tuning_follows_the_eager_one_with_a_real_compile(tmp_path) -> None:
+    start = _short_policy(tmp_path)
+    _, eager = _tune(start, tmp_path / "eager.ckpt", "--no-compile")
+    path, fast = _tune(start, tmp_path / "compiled.ckpt")
+    assert path == "compiled" and fast == pytest.approx(eager, rel=1e-4)
 
 
 class _SquaredEnergy:

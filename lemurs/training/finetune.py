@@ -8,8 +8,11 @@ execute (``ṗ = v, v̇ = u``, Euler, the task's ``K`` steps) from fresh trainin
 :func:`~lemurs.training.closed_loop.closed_loop_objective`: the squared distance to the goals
 over the last ``--tail`` seconds, plus a hinge on pairs closer than ``--safe-distance``.
 Plain torch (Adam, gradient norm clipped to 1); no demonstrations are read. The defaults
-(teams of 4, 12 and 64, 8 starts each, 120 steps of lr 0.002: about 30 min on one core) are
-the measured best (docs/results.md).
+(teams of 4, 12 and 64, 8 starts each, 120 steps of lr 0.002) are the measured best
+(docs/results.md). On a fixed graph the rollouts run compiled by default (``--no-compile``:
+eager), checked against eager on the first one: about 4× faster per step than eager, after a cold compile
+paid once (docs/benchmarks.md). On a time-varying graph they run eager unless ``--compile``
+is given: every neighbourhood width the rollouts meet is a compiled graph of its own.
 
 It trades imitation for arrival: the tuned policy leaves the expert's trajectories (its test
 loss per robot rises) to reach the goals sooner. Measured in docs/results.md ("Tuned on the
@@ -31,6 +34,7 @@ from typing import Any, Sequence
 import torch
 
 from lemurs.checkpoints import CheckpointError, checkpoint_metadata, load_policy, save_policy
+from lemurs.compiled import execution_path
 from lemurs.head import PortHamiltonianPolicy
 from lemurs.training.closed_loop import DEFAULT_SAFE_DISTANCE, closed_loop_objective, energy_rises
 from lemurs.verb_parser import VerbParser, parse_or_exit_code
@@ -136,7 +140,7 @@ def build_parser() -> VerbParser:
     parser.add_argument("checkpoint", help="checkpoint to start from (lemurs fit's best.ckpt, or save_policy's)")
     parser.add_argument("--out", required=True, help="where the tuned policy is written (refused if it exists, unless --overwrite)")
     parser.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
-    parser.add_argument("--steps", type=int, default=120, help="optimizer steps (default 120: about 30 min on one core)")
+    parser.add_argument("--steps", type=int, default=120, help="optimizer steps (default 120)")
     parser.add_argument("--lr", type=float, default=2e-3, help="Adam learning rate (default 0.002)")
     parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], metavar="N", help="team sizes rolled out at every step (default 4 12 64)")
     parser.add_argument("--trials", type=int, default=8, help="fresh starts per team size and step (default 8)")
@@ -145,6 +149,12 @@ def build_parser() -> VerbParser:
     parser.add_argument("--collision-weight", "--collision_weight", dest="collision_weight", type=float, default=10.0, help="weight of the pair hinge (default 10)")
     parser.add_argument("--energy-weight", "--energy_weight", dest="energy_weight", type=float, default=0.0, help="weight of the rises of H along the executed samples (default 0: off)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
+    parser.add_argument(
+        "--compile", action=argparse.BooleanOptionalAction, default=None,
+        help="roll out with the compiled head, checked against eager on the first rollout (default: on for tasks "
+        "with a fixed graph, measured about 4x faster per step after a cold compile of about 4 min, cached; off "
+        "for time-varying graphs, which meet one compiled graph per neighbourhood width)",
+    )  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     return parser
 
@@ -167,6 +177,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise FinetuneError(f"--threads must be at least 1, got {args.threads}")
             torch.set_num_threads(args.threads)
         policy = load_policy(source)
+        compile_rollouts = (not policy.task.time_varying) if args.compile is None else args.compile
+        if compile_rollouts:
+            policy = load_policy(source, compile=True)
         options: dict[str, Any] = {
             "steps": args.steps, "lr": args.lr, "robots": list(args.robots), "trials": args.trials, "tail": args.tail,
             "safe_distance": args.safe_distance, "collision_weight": args.collision_weight,
@@ -177,8 +190,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{prog}: error: {' '.join(str(error).split())}", file=sys.stderr)
         return 2
     trained = {key: value for key, value in checkpoint_metadata(source).items() if key != "policy_config"}
-    save_policy(policy, out, finetuned_from=str(source), trained=trained, finetune=options, finetune_history=history)
-    print(json.dumps({"out": str(out), "objective_first": history[0]["objective"], "objective_last": history[-1]["objective"]}))
+    save_policy(
+        policy, out, finetuned_from=str(source), trained=trained, finetune=options, finetune_history=history,
+        rollouts=execution_path(policy),
+    )  # fmt: skip
+    summary = {"out": str(out), "objective_first": history[0]["objective"], "objective_last": history[-1]["objective"]}
+    print(json.dumps({**summary, "rollouts": execution_path(policy)}))
     return 0
 
 
