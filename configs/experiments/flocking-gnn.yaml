@@ -11,6 +11,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
+  compile: true             # measured: 1.6x faster over 10 000 steps, cold compile included (docs/benchmarks.md)
 data:
   task: flocking
   variant: release

@@ -23,7 +23,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
-  compile: true             # measured: 200 steps 159 s compiled (cache warm), 492 s cold, 334 s eager (docs/benchmarks.md)
+  compile: true             # measured: 1.3x faster per step (0.85 s against 1.11 s), about 1.25x over 10 000 steps cold (docs/benchmarks.md)
   structure: matched
   anchor: deviation
   own_gains: false          # measured: on flocking the own spring costs collision margin
