@@ -31,6 +31,7 @@ SUITES: dict[str, str] = {
     "closed-loop": "lemurs.benchmarks.closed_loop",
     "euler-energy": "lemurs.benchmarks.euler_energy",
     "expert-terms": "lemurs.benchmarks.expert_terms",
+    "finetune": "lemurs.benchmarks.finetune",
 }
 
 

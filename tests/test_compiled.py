@@ -277,22 +277,30 @@ def test_training_step_checks_the_loss_once(uncompiled_field: None) -> None:
     torch.testing.assert_close(loss, eager.compute_loss(batch, training=True)[0], rtol=1e-5, atol=0)
 
 
-@pytest.mark.parametrize("suite", ["backbones", "train-step", "rollout"])
+@pytest.mark.parametrize("suite", ["backbones", "train-step", "rollout", "finetune"])
 def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, tmp_path) -> None:
     import json
 
     from lemurs.bench import main as bench
+    from lemurs.checkpoints import save_policy
 
     output = tmp_path / "bench.json"
     common = ["--repeats", "1", "--in-process", "--json", str(output), "--compile"]
+    short = create_policy("self_attention", "fixed_swapping", robots=4, task_options={"samples": 12})
+    checkpoint = str(save_policy(short, tmp_path / "short.ckpt"))
     options = {
         "backbones": ["--backbones", "mlp", "--batch", "3", "--robots", "4", "--structures", "matched", "paper", "--warmup", "0"],
         "train-step": ["--batch", "3", "4", "--structures", "paper", "--warmup", "0"],
         "rollout": ["--robots", "6", "--steps", "3", "--tasks", "time_varying_swapping", "--eager-too"],
+        "finetune": ["--checkpoints", checkpoint, "--robots", "4", "6", "--trials", "2"],
     }[suite]
     assert bench([suite, *common, *options]) == 0
     rows = json.loads(output.read_text())["rows"]
     compiled_rows = [row for row in rows if row["mode"] == "compiled"]
+    if suite == "finetune":  # the same step both ways: the same objective
+        assert [row["rollouts"] for row in rows] == ["eager", "compiled"] and compiled_rows[0]["first_step_s"] > 0
+        assert compiled_rows[0]["objective_rel_diff"] < 1e-5 and compiled_rows[0]["speedup"] > 0
+        return
     assert compiled_rows and all(row["fallback"] == "no" and row["compile_s"] > 0 and row["speedup"] > 0 for row in compiled_rows)
     if suite != "rollout":
         assert len(rows) == 2 * len(compiled_rows)  # eager beside every compiled row
