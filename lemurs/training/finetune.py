@@ -10,9 +10,10 @@ over the last ``--tail`` seconds, plus a hinge on pairs closer than ``--safe-dis
 Plain torch (Adam, gradient norm clipped to 1); no demonstrations are read. The defaults
 (teams of 4, 12 and 64, 8 starts each, 120 steps of lr 0.002) are the measured best
 (docs/results.md). On a fixed graph the rollouts run compiled by default (``--no-compile``:
-eager), checked against eager on the first one: 3.5× faster per step than eager, after a cold compile
+eager), checked against eager on the first one: 3× faster per step than eager, after a cold compile
 of about 3 min paid once (docs/benchmarks.md). On a time-varying graph they run eager unless ``--compile``
-is given: every neighbourhood width the rollouts meet is a compiled graph of its own.
+is given: every neighbourhood width the rollouts meet is a compiled graph of its own, and
+new starts keep meeting new widths (measured slower than eager over the first steps).
 
 It trades imitation for arrival: the tuned policy leaves the expert's trajectories (its test
 loss per robot rises) to reach the goals sooner. Measured in docs/results.md ("Tuned on the
@@ -152,8 +153,8 @@ def build_parser() -> VerbParser:
     parser.add_argument(
         "--compile", action=argparse.BooleanOptionalAction, default=None,
         help="roll out with the compiled head, checked against eager on the first rollout (default: on for tasks "
-        "with a fixed graph, measured 3.5x faster per step after a cold compile of about 3 min, cached; off "
-        "for time-varying graphs, which meet one compiled graph per neighbourhood width)",
+        "with a fixed graph, measured 3x faster per step after a cold compile of about 3 min, cached; off "
+        "for time-varying graphs, which meet one compiled graph per neighbourhood width: measured slower)",
     )  # fmt: skip
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
     return parser
