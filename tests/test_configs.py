@@ -126,8 +126,7 @@ def test_experiment_configs_follow_the_paper_protocol(task: str, backbone: str, 
     assert (data["robots"], data["trajectories"], data["samples"], data["step"]) == (4, 400, 250, 0.04)
     assert (data["window"], data["window_stride"], data["batch_size"], data["resample_every"]) == (5, None, 200, 100)
     assert config["trainer"]["inference_mode"] is False and config["trainer"]["enable_progress_bar"] is True
-    # every experiment config (10 000 steps) trains compiled: measured faster end to end (docs/benchmarks.md;
-    # the fixed-swapping GNN and GNNSA from their per-step figures)
+    # every experiment config (10 000 steps) trains compiled: measured faster end to end (docs/benchmarks.md)
     assert config["model"]["compile"] is True
 
 

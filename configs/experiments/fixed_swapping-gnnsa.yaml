@@ -11,7 +11,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
-  compile: true             # 4-5x per step (batch 100), 1-2.5 min cold compile: as the MLP, measured end to end (docs/benchmarks.md)
+  compile: true             # measured: 1.8x faster over 10 000 steps, cold compile included (docs/benchmarks.md)
 data:
   task: fixed_swapping
   variant: release
