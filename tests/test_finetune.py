@@ -112,7 +112,7 @@ def test_finetune_stops_on_a_non_finite_objective_and_writes_nothing(tmp_path, c
     assert not out.exists()
 
 
-def _tune(start, out, *extra: str) -> list[float]:
+def _tune(start, out, *extra: str) -> tuple[str, list[float]]:
     arguments = ["--steps", "3", "--lr", "0.02", "--robots", "4", "--trials", "2", "--tail", "0.2", *extra]
     assert main([str(start), "--out", str(out), *arguments]) == 0
     metadata = torch.load(out, weights_only=False)["hyper_parameters"]
