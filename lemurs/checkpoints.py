@@ -19,6 +19,10 @@ from lemurs.files import atomic_torch_save
 from lemurs.head import PortHamiltonianPolicy, create_policy
 
 PREFIX = "policy."
+#: A run's imitation policy (``lemurs fit``'s checkpoint chosen by ``best_by``) and, when its
+#: recipe ends with the closed-loop tuning stage (``tuning.steps``), the tuned one beside it.
+BEST_CHECKPOINT = "best.ckpt"
+TUNED_CHECKPOINT = "tuned.ckpt"
 
 
 class CheckpointError(ValueError):
@@ -40,6 +44,14 @@ def read_checkpoint(path: str | os.PathLike) -> dict[str, Any]:
             "checkpoints come from 'lemurs fit' or lemurs.checkpoints.save_policy"
         )
     return checkpoint
+
+
+def run_policy_checkpoint(checkpoint_dir: str | os.PathLike) -> Path:
+    """The policy a run produced, in its ``checkpoints/`` folder: ``tuned.ckpt`` where the
+    recipe tuned it on the closed loop, else ``best.ckpt`` (which may not exist)."""
+    checkpoint_dir = Path(checkpoint_dir)
+    tuned = checkpoint_dir / TUNED_CHECKPOINT
+    return tuned if tuned.is_file() else checkpoint_dir / BEST_CHECKPOINT
 
 
 def load_policy(path: str | os.PathLike, compile: bool = False) -> PortHamiltonianPolicy:

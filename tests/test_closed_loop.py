@@ -194,8 +194,9 @@ def test_checkpoints_from_before_the_matched_head_load_the_paper_head(tmp_path):
 
 
 def test_a_short_default_training_run_brings_the_robots_near_their_goals(tmp_path):
-    """The default recipe (configs/quickstart.yaml), cut to a CI-sized run, ends near the goals at
-    n = 4 on fixed swapping: a regression of closed-loop quality fails here."""
+    """The default recipe (configs/quickstart.yaml), cut to a CI-sized run with a CI-sized tuning
+    stage, ends near the goals at n = 4 on fixed swapping: a regression of closed-loop quality
+    fails here. The run directory is evaluated, as the main job does: its tuned policy."""
     summary = fit(
         [
             "--config", str(QUICKSTART),
@@ -207,10 +208,15 @@ def test_a_short_default_training_run_brings_the_robots_near_their_goals(tmp_pat
             "--trainer.val_check_interval", "50",
             "--trainer.enable_progress_bar", "false",
             "--trainer.enable_model_summary", "false",
+            "--tuning.steps", "3",
+            "--tuning.robots", "[4]",
+            "--tuning.trials", "4",
         ]  # fmt: skip
     )
-    checkpoint = Path(summary["run_dir"]) / "checkpoints" / "best.ckpt"
-    report = evaluate(checkpoint, robots=[4], trials=10, write=False, progress=False)
+    run_dir = Path(summary["run_dir"])
+    report = evaluate(run_dir, robots=[4], trials=10, write=False, progress=False)
+    assert Path(report["checkpoint"]).name == "tuned.ckpt"
+    checkpoint = run_dir / "checkpoints" / "best.ckpt"
     metrics = report["team_sizes"][0]["metrics"]
     assert metrics["diverged"]["mean"] == 0
     assert metrics["final_distance_learned"]["mean"] <= 0.5, metrics["final_distance_learned"]

@@ -38,6 +38,8 @@ TINY = {
     "data.eval_windows": "8",
     # a cold compile takes minutes per graph; the compiled fit has its own test (test_compiled.py)
     "model.compile": "false",
+    # the closed-loop tuning stage has its own tests (test_tuning_stage.py)
+    "tuning.steps": "0",
 }
 
 
@@ -128,6 +130,22 @@ def test_experiment_configs_follow_the_paper_protocol(task: str, backbone: str, 
     assert config["trainer"]["inference_mode"] is False and config["trainer"]["enable_progress_bar"] is True
     # every experiment config (10 000 steps) trains compiled: measured faster end to end (docs/benchmarks.md)
     assert config["model"]["compile"] is True
+    # the closed-loop tuning stage: measured on fixed swapping with self-attention (docs/results.md)
+    tuning = config["tuning"]
+    if (task, backbone) == ("fixed_swapping", "self_attention"):
+        assert tuning["steps"] == 120 and tuning["robots"] == [4, 12, 64] and tuning["compile"] is None
+    else:
+        assert tuning["steps"] == 0
+
+
+def test_sweeps_over_the_experiment_configs_compare_imitation() -> None:
+    """The paper's studies (comparison, scalability, ablations) run the experiment configs and
+    compare window losses and training sizes: they leave the tuning stage out."""
+    specs = [yaml.safe_load(path.read_text()) for path in sorted((CONFIGS / "sweeps").glob("*.yaml"))]
+    over_experiments = [spec for spec in specs if "run_config" in spec]
+    assert over_experiments
+    for spec in over_experiments:
+        assert spec["overrides"]["tuning.steps"] == 0, spec["name"]
 
 
 def test_base_config_is_the_paper_protocol_and_checkpoints_periodically(capsys) -> None:
@@ -144,6 +162,8 @@ def test_quickstart_is_self_attention_on_fixed_swapping_with_four_robots(capsys)
     assert config["model"]["backbone"] == "self_attention"
     assert config["data"]["task"] == "fixed_swapping" and config["data"]["robots"] == 4
     assert config["trainer"]["max_steps"] <= 3000  # CPU-sized
+    # a short eager tuning stage at the main job's evaluation sizes (a fresh machine compiles cold)
+    assert config["tuning"] == {**config["tuning"], "steps": 20, "robots": [4, 12], "compile": False}
 
 
 @pytest.mark.slow
@@ -152,9 +172,10 @@ def test_quickstart_ends_near_the_goals_in_closed_loop(tmp_path: Path) -> None:
 
     Its best checkpoint is chosen by the closed-loop validation, how closely the executed 10 s
     closed loop follows the expert at n = 4 and 12 (``val_tracking_loss``; measured 0.40 for
-    seed 0, against about 2.2 for the untrained policy). Evaluated on other starts it ends near
-    the goals (measured 0.033 / 0.147 m at n = 4 / 12; expert 0.046 / 0.085 m), and its window
-    loss is well below the untrained one.
+    seed 0, against about 2.2 for the untrained policy), then tuned on the closed loop for 20
+    steps. Evaluated on other starts the tuned policy ends near the goals (measured over three
+    seeds 0.028 / 0.035 m at n = 4 / 12; expert 0.046 / 0.085 m), nearer at n = 12 than
+    ``best.ckpt`` (0.077 m), and its window loss is well below the untrained one.
     """
     summary = fit(["--config", str(CONFIGS / "quickstart.yaml"), "--run_root", str(tmp_path), "--wandb_mode", "disabled"])
     assert summary["status"] == "completed" and summary["best_by"] == "val_tracking_loss"
@@ -162,6 +183,10 @@ def test_quickstart_ends_near_the_goals_in_closed_loop(tmp_path: Path) -> None:
     assert summary["best_val_loss"] <= summary["untrained_val_loss"] / 3
     from lemurs.studies.evaluate import evaluate
 
-    report = evaluate(Path(summary["run_dir"]) / "checkpoints" / "best.ckpt", robots=[4, 12], trials=10, write=False, progress=False)
-    final = [record["metrics"]["final_distance_learned"]["mean"] for record in report["team_sizes"]]
-    assert final[0] <= 0.1 and final[1] <= 0.3, final
+    run_dir = Path(summary["run_dir"])
+    finals = {}
+    for name in ("best.ckpt", "tuned.ckpt"):
+        report = evaluate(run_dir / "checkpoints" / name, robots=[4, 12], trials=10, write=False, progress=False)
+        finals[name] = [record["metrics"]["final_distance_learned"]["mean"] for record in report["team_sizes"]]
+    assert finals["tuned.ckpt"][0] <= 0.1 and finals["tuned.ckpt"][1] <= 0.1, finals
+    assert finals["tuned.ckpt"][1] < finals["best.ckpt"][1], finals

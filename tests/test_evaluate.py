@@ -357,6 +357,7 @@ def test_real_fit_checkpoint(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
         "--config", str(config), "--trainer.max_steps", "2", "--trainer.val_check_interval", "2",
         "--data.trajectories", "4", "--data.samples", "20", "--data.batch_size", "4", "--data.eval_windows", "4",
         "--trainer.enable_progress_bar", "false", "--run_root", str(tmp_path), "--wandb_mode", "disabled",
+        "--tuning.steps", "0",
     ])
     best = Path(summary["run_dir"]) / "checkpoints" / "best.ckpt"
     report = evaluate(best, robots=[4, 6], trials=2, horizon=0.4, progress=False)

@@ -6,7 +6,13 @@
 # 32 and 64 robots mixed into every batch (configs/sweeps/closed_loop_large_teams.yaml,
 # closed_loop_larger_teams.yaml), the best
 # checkpoint chosen by how closely the executed 10 s closed loop follows the expert at n = 4 and
-# 12 (configs/sweeps/closed_loop_tracking.yaml).
+# 12 (configs/sweeps/closed_loop_tracking.yaml). Then the closed-loop tuning stage (tuning:
+# 120 steps of lemurs finetune's objective at n = 4, 12 and 64, compiled: ~11 min on one core)
+# writes checkpoints/tuned.ckpt: measured on the CPU recipe's imitation policies, 3 seeds, it
+# ends 0.017 / 0.021 / 0.043 m from the goals at n = 4 / 12 / 64 against 0.027 / 0.077 / 0.37 m
+# before it (expert 0.046 / 0.085 / 0.33; the authors' release 0.069 / 0.037 / 0.045;
+# configs/sweeps/closed_loop_tuned.yaml, docs/results.md). The paper's studies
+# (configs/sweeps/paper_comparison*.yaml, scalability*.yaml) set tuning.steps: 0.
 # The fixed-size baselines (mlp, gnn, gnnsa) cannot mix team sizes; compare like with like by
 # adding --data.mixed_robots '[]'.
 best_by: closed_loop_tracking  # best.ckpt: how closely the 10 s closed loop follows the expert
@@ -38,3 +44,5 @@ data:
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
   mixed_robots: [8, 16, 32, 64]  # measured: configs/sweeps/closed_loop_larger_teams.yaml
+tuning:
+  steps: 120                # lemurs finetune's defaults: teams of 4, 12 and 64, 8 starts each, lr 0.002

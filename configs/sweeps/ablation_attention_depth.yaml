@@ -18,6 +18,7 @@ grid:
     model.backbone_options.hidden_features: [[], [8], [8, 8]]
     model.j_form: [gyrator, general]
 overrides:
+  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
   trainer.max_steps: 3000
   trainer.val_check_interval: 100
   trainer.enable_progress_bar: false

@@ -16,5 +16,6 @@ grid:
   backbone: [self_attention, mlp, gnn, gnnsa]
   seed: [0, 1, 2]
 overrides:
+  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
   trainer.max_steps: 10000          # the paper's 10 000 "epochs" are optimizer steps
   trainer.enable_progress_bar: false  # each run's log stays readable; the sweep shows progress

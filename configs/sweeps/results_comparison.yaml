@@ -12,6 +12,7 @@ grid:
   backbone: [self_attention, mlp, gnn, gnnsa]
   seed: [0, 1, 2]
 overrides:
+  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
   model.compile: false       # short runs: compiling pays after ~1 500-2 500 steps (docs/benchmarks.md)
   trainer.max_steps: 1000
   trainer.val_check_interval: 100

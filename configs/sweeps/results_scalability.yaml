@@ -16,6 +16,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
+  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
   model.compile: false       # short runs: compiling pays after ~1 500-2 500 steps (docs/benchmarks.md)
   data.mixed_robots: []      # one team size per run: the study's axis is the training n
   model.energy_context: neighbourhood  # as measured (docs/results.md); flocking's config has since moved to pairwise

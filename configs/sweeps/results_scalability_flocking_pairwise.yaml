@@ -17,6 +17,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
+  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
   data.mixed_robots: []      # one team size per run: the study's axis is the training n
   model.energy_context: pairwise
   trainer.max_steps: 300

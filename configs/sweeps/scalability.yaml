@@ -21,6 +21,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
+  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
   data.mixed_robots: []      # one team size per run: the study's axis is the training n
   trainer.max_steps: 10000            # the paper's 10 000 "epochs" are optimizer steps
   trainer.enable_progress_bar: false  # each run's log stays readable; the sweep shows progress

@@ -1,7 +1,9 @@
 """Closed-loop quality of trained policies against the targets of spec §3.1.
 
 Every completed run of a sweep (``lemurs sweep SPEC``; e.g. ``configs/sweeps/closed_loop_cpu.yaml``
-for the default recipe, 3 tasks × 3 seeds) is evaluated from its ``best.ckpt`` with
+for the default recipe, 3 tasks × 3 seeds) is evaluated from its policy (``tuned.ckpt`` where its
+recipe ends with the closed-loop tuning stage, else ``best.ckpt``:
+:func:`lemurs.checkpoints.run_policy_checkpoint`) with
 :func:`lemurs.studies.evaluate.evaluate` — the same seeded starts for the expert and the policy, 10 s
 under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` size. One row per
 (variant, task, n), mean over the seeds (``*_per_seed`` lists every seed):
@@ -26,6 +28,9 @@ under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` si
 ``--checkpoints A B …`` evaluates those checkpoints instead of a sweep's runs (``lemurs
 finetune``'s outputs, say), one variant per task and backbone (``--label`` names it), each
 checkpoint counting as one seed.
+
+``--imitation-too`` adds, for every tuned run, its ``best.ckpt`` (the policy before the
+tuning stage) as the variant ``… (imitation)``.
 
 ``--untrained-too`` adds, for every run, the same policy before training (its config, weights
 drawn with the run's seed) as the variant ``… (untrained)``: what the head's structure and
@@ -58,6 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], help="team sizes (default 4 12 64)")
     parser.add_argument("--trials", type=int, default=10, help="trials per team size (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
+    parser.add_argument(
+        "--imitation-too", action="store_true", help="also evaluate each tuned run's best.ckpt, its policy before the tuning stage"
+    )
     parser.add_argument(
         "--untrained-too", action="store_true", help="also evaluate each run's policy before training (its config, seeded)"
     )
@@ -135,7 +143,8 @@ def _misses(row: dict[str, Any]) -> str:
 
 def evaluated_checkpoints(args: argparse.Namespace) -> list[tuple[Path, str, str, str, int]]:
     """(checkpoint, variant, task, backbone, seed) of every policy to evaluate: the completed
-    runs of ``--sweep`` (their ``best.ckpt``) or the ``--checkpoints`` given."""
+    runs of ``--sweep`` (their policy: ``tuned.ckpt``, else ``best.ckpt``; with ``--imitation-too``
+    a tuned run's ``best.ckpt`` too, as the variant ``… (imitation)``) or the ``--checkpoints`` given."""
     if getattr(args, "checkpoints", None):
         from lemurs.checkpoints import CheckpointError, load_policy
 
@@ -154,11 +163,17 @@ def evaluated_checkpoints(args: argparse.Namespace) -> list[tuple[Path, str, str
     completed = [entry for entry in index["runs"] if entry.get("status") == "completed"]
     if not completed:
         raise SystemExit(f"lemurs bench closed-loop: no completed runs in {str(sweep)!r}; run 'lemurs sweep' first")
+    from lemurs.checkpoints import BEST_CHECKPOINT, TUNED_CHECKPOINT, run_policy_checkpoint
+
     found = []
     for entry in completed:
         run_dir = Path(entry["run_dir"])
         run_dir = run_dir if run_dir.is_absolute() else sweep / run_dir
-        found.append((run_dir / "checkpoints" / "best.ckpt", _variant(entry), entry["task"], entry["backbone"], int(entry.get("seed", 0))))
+        policy = run_policy_checkpoint(run_dir / "checkpoints")
+        variant, task, backbone, seed = _variant(entry), entry["task"], entry["backbone"], int(entry.get("seed", 0))
+        found.append((policy, variant, task, backbone, seed))
+        if getattr(args, "imitation_too", False) and policy.name == TUNED_CHECKPOINT:
+            found.append((policy.with_name(BEST_CHECKPOINT), f"{variant} (imitation)", task, backbone, seed))
     return found
 
 

@@ -1,6 +1,7 @@
 """What ``lemurs evaluate`` accepts, checked before any rollout.
 
-* :func:`resolve_checkpoint` — a checkpoint file, or a run directory (its
+* :func:`resolve_checkpoint` — a checkpoint file, or a run directory (its policy:
+  ``checkpoints/tuned.ckpt`` if its recipe tuned it on the closed loop, else
   ``checkpoints/best.ckpt``), or a run's ``checkpoints/`` folder.
 * :func:`check_team_sizes` — every requested team size must be one the policy can run: a
   fixed-size backbone only its training size, a task only the sizes it accepts.
@@ -18,7 +19,8 @@ import os
 from pathlib import Path
 from typing import Any, Sequence
 
-BEST_CHECKPOINT = "best.ckpt"
+from lemurs.checkpoints import BEST_CHECKPOINT, run_policy_checkpoint
+
 CHECKPOINT_DIR = "checkpoints"
 
 
@@ -27,11 +29,12 @@ class EvaluationError(ValueError):
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:
-    """The checkpoint file ``path`` names: itself, or a run directory's ``checkpoints/best.ckpt``."""
+    """The checkpoint file ``path`` names: itself, or a run directory's policy
+    (:func:`~lemurs.checkpoints.run_policy_checkpoint`: ``tuned.ckpt``, else ``best.ckpt``)."""
     path = Path(path).expanduser()
     if not path.is_dir():
         return path
-    for candidate in (path / CHECKPOINT_DIR / BEST_CHECKPOINT, path / BEST_CHECKPOINT):
+    for candidate in (run_policy_checkpoint(path / CHECKPOINT_DIR), run_policy_checkpoint(path)):
         if candidate.is_file():
             return candidate
     found = sorted(p.relative_to(path).as_posix() for p in path.rglob("*.ckpt"))[:5]

@@ -8,6 +8,8 @@
   :mod:`~lemurs.training.summary`, :mod:`~lemurs.training.callbacks`,
   :mod:`~lemurs.training.loggers` — the run directory below, resuming without losing
   records, ``summary.json`` / ``results.json``, what a run records, its CSV and wandb logs.
+* :mod:`~lemurs.training.tuning_stage` — the closed-loop tuning as the last stage of a fit
+  (``tuning.steps``; :mod:`~lemurs.training.finetune` is the same as its own command).
 * :mod:`~lemurs.training.lightning_cli` — :class:`LemursCLI`; :mod:`~lemurs.training.fit_help`
   and :mod:`~lemurs.training.fit_check` — ``--help``, one-line option errors, checking
   arguments without running (sweeps); :mod:`~lemurs.training.commands` — :func:`fit`,
@@ -21,7 +23,8 @@ the run resumes it (``--ckpt_path last`` or a checkpoint inside it). It holds::
     config.yaml                 the full resolved config (a resume writes config-resume-N.yaml)
     metrics.csv                 one row per logged step: step, train_loss, val_loss, ...
     checkpoints/last.ckpt       every ``--checkpoint_every`` steps and at the end
-    checkpoints/best.ckpt       lowest val_loss
+    checkpoints/best.ckpt       the best by ``--best_by`` (the imitation policy)
+    checkpoints/tuned.ckpt      with ``tuning.steps``: best.ckpt tuned on its 10 s closed loop
     wandb/                      the wandb run (offline unless asked otherwise)
     summary.json                written when fit ends, status "completed" or "failed"
 

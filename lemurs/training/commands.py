@@ -15,6 +15,7 @@ from typing import Any, Mapping, Sequence
 from jsonargparse import ArgumentError
 
 from lemurs.training.errors import ConfigError, TrainingDiverged
+from lemurs.training.finetune import FinetuneError
 from lemurs.training.fit_help import explain_parse_error, parser_options
 from lemurs.training.lightning_cli import LemursCLI
 from lemurs.training.resume import RunAlreadyFinished
@@ -115,5 +116,15 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
         kept = f" (metrics, config and last good checkpoint kept in {cli.run_directory.path})"
     if isinstance(error, TrainingDiverged):
         print(f"{prog}: {error}{kept}", file=sys.stderr)
+        return 1
+    if isinstance(error, FinetuneError):
+        where = ""
+        if cli.run_directory is not None:
+            checkpoints = cli.run_directory.path / "checkpoints"
+            where = (
+                f" (the imitation run is complete: checkpoints/best.ckpt, metrics and config kept in {cli.run_directory.path}; "
+                f"tune again with 'lemurs finetune {checkpoints / 'best.ckpt'} --out {checkpoints / 'tuned.ckpt'}')"
+            )
+        print(f"{prog}: the closed-loop tuning stage failed: {' '.join(str(error).split())}{where}", file=sys.stderr)
         return 1
     raise error

@@ -48,27 +48,20 @@ class FinetuneError(ValueError):
     """Bad input to the closed-loop tuning, or an objective that left the finite numbers."""
 
 
-def finetune(
+def check_finetune_options(
     policy: PortHamiltonianPolicy,
     *,
-    steps: int = 120,
-    lr: float = 2e-3,
-    robots: Sequence[int] = (4, 12, 64),
-    trials: int = 8,
-    tail: float = 1.0,
-    safe_distance: float = DEFAULT_SAFE_DISTANCE,
-    collision_weight: float = 10.0,
-    energy_weight: float = 0.0,
-    seed: int = 0,
-    progress: bool = False,
-) -> list[dict[str, float]]:
-    """Tune ``policy`` in place on its closed loop; returns the objective of every step.
-
-    Each step draws ``trials`` training starts (``task.sample_initial``) per team size in
-    ``robots``, rolls them out for the task's ``K`` steps with gradients, and takes one Adam
-    step on the sum over sizes of :func:`closed_loop_objective` (plus ``energy_weight`` times
-    :func:`energy_rises`, the rises of ``H_θ`` along the executed samples, where it is positive).
-    """
+    steps: int,
+    lr: float,
+    robots: Sequence[int],
+    trials: int,
+    tail: float,
+    safe_distance: float,
+    collision_weight: float,
+    energy_weight: float,
+    **_: Any,
+) -> None:
+    """Raise :class:`FinetuneError` naming the first option :func:`finetune` cannot run with."""
     for name, value in (("steps", steps), ("trials", trials)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise FinetuneError(f"{name} must be a positive integer, got {value!r}")
@@ -90,6 +83,33 @@ def finetune(
             policy.task_for(size)
         except ValueError as error:
             raise FinetuneError(f"robots {size}: task {policy.task.name!r} rejects it: {' '.join(str(error).split())}") from None
+
+
+def finetune(
+    policy: PortHamiltonianPolicy,
+    *,
+    steps: int = 120,
+    lr: float = 2e-3,
+    robots: Sequence[int] = (4, 12, 64),
+    trials: int = 8,
+    tail: float = 1.0,
+    safe_distance: float = DEFAULT_SAFE_DISTANCE,
+    collision_weight: float = 10.0,
+    energy_weight: float = 0.0,
+    seed: int = 0,
+    progress: bool = False,
+) -> list[dict[str, float]]:
+    """Tune ``policy`` in place on its closed loop; returns the objective of every step.
+
+    Each step draws ``trials`` training starts (``task.sample_initial``) per team size in
+    ``robots``, rolls them out for the task's ``K`` steps with gradients, and takes one Adam
+    step on the sum over sizes of :func:`closed_loop_objective` (plus ``energy_weight`` times
+    :func:`energy_rises`, the rises of ``H_θ`` along the executed samples, where it is positive).
+    """
+    check_finetune_options(
+        policy, steps=steps, lr=lr, robots=robots, trials=trials, tail=tail, safe_distance=safe_distance,
+        collision_weight=collision_weight, energy_weight=energy_weight,
+    )  # fmt: skip
     generator = torch.Generator().manual_seed(int(seed))
     optimizer = torch.optim.Adam(policy.parameters(), lr=lr)
     history: list[dict[str, float]] = []
@@ -114,7 +134,7 @@ def finetune(
             if not torch.isfinite(objective):
                 raise FinetuneError(
                     f"the closed-loop objective at n = {size} is {float(objective.detach())} at step {step}: nothing was "
-                    "written; try a smaller --lr"
+                    "written; try a smaller learning rate (--lr, or tuning.lr in a fit config)"
                 )
             objective.backward()
             total += float(objective.detach())
@@ -200,7 +220,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["FinetuneError", "finetune", "main", "build_parser"]
+__all__ = ["FinetuneError", "check_finetune_options", "finetune", "main", "build_parser"]
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -33,7 +33,8 @@ from lemurs.training.datamodule import DemonstrationDataModule
 from lemurs.training.errors import ArgumentsChecked, ConfigError
 from lemurs.training.fit_help import LemursArgumentParser
 from lemurs.training.loggers import RunCSVLogger, create_wandb_logger, finish_wandb, resolve_wandb_mode
-from lemurs.training.module import LemursModule, module_keys
+from lemurs.training.finetune import FinetuneError
+from lemurs.training.module import CLOSED_LOOP_SEED, LemursModule, module_keys
 from lemurs.training.resume import refuse_finished_run
 from lemurs.training.run_directory import (
     BEST_CHECKPOINT,
@@ -48,6 +49,7 @@ from lemurs.training.run_directory import (
     run_directory_of,
 )
 from lemurs.training.summary import write_fit_summary, write_results
+from lemurs.training.tuning_stage import ClosedLoopTuning, check_tuning, tune_run
 
 __all__ = ["BEST_BY", "LINKED_DATA_KEYS", "LemursCLI"]
 
@@ -63,7 +65,9 @@ class LemursCLI(LightningCLI):
 
     Top-level options besides LightningCLI's: ``--run_root``, ``--run_name``,
     ``--wandb_mode offline|online|disabled`` (default: ``WANDB_MODE``, else offline),
-    ``--wandb_project`` and ``--checkpoint_every`` (steps between ``last.ckpt`` saves).
+    ``--wandb_project``, ``--checkpoint_every`` (steps between ``last.ckpt`` saves) and
+    ``--tuning.*`` (:class:`~lemurs.training.tuning_stage.ClosedLoopTuning`: the closed-loop
+    tuning stage after imitation, off unless ``tuning.steps`` > 0).
     """
 
     def __init__(self, args: Any = None, datamodule_class: type | None = None) -> None:
@@ -74,6 +78,7 @@ class LemursCLI(LightningCLI):
         self._checkpoint_callbacks: dict[str, ModelCheckpoint] = {}
         self._exported_environment = False
         self._checkpoint_metadata: dict[str, Any] = {}
+        self._tuning_record: dict[str, Any] | None = None
         no_exit = {"exit_on_error": False}
         super().__init__(
             model_class=LemursModule,
@@ -122,6 +127,7 @@ class LemursCLI(LightningCLI):
             "goals after 10 s under what the robots execute), closed_loop_tracking (val_tracking_loss, the test "
             "loss per robot against the expert over those 10 s; both need model.closed_loop_robots) or val_loss",
         )
+        parser.add_class_arguments(ClosedLoopTuning, "tuning", instantiate=False, fail_untyped=True)
         for option, registry in (("--model.backbone", BACKBONES), ("--data.task", TASKS)):
             action = parser._option_string_actions.get(option)
             if action is not None:  # list the registered names in --help (checked before any work)
@@ -185,6 +191,10 @@ class LemursCLI(LightningCLI):
                 f"--best_by {best_by} needs the closed-loop validation: set model.closed_loop_robots "
                 "(e.g. [4, 12]) or choose --best_by val_loss"
             )
+        try:
+            check_tuning(self._tuning(config), module.policy)
+        except (FinetuneError, TypeError) as error:
+            raise ConfigError(f"the tuning config is invalid: {error}") from None
         mixed = data.get("mixed_robots") or []
         if mixed and not module.policy.any_team_size:
             raise ConfigError(
@@ -195,6 +205,11 @@ class LemursCLI(LightningCLI):
             self.datamodule_class(**config.data.as_dict())
         except (ValueError, TypeError, UnknownNameError) as error:
             raise ConfigError(f"the data config is invalid: {error}") from None
+
+    @staticmethod
+    def _tuning(config: Namespace) -> ClosedLoopTuning:
+        tuning = config.get("tuning")
+        return ClosedLoopTuning(**(tuning.as_dict() if isinstance(tuning, Namespace) else dict(tuning or {})))
 
     def instantiate_classes(self) -> None:
         """Build the data module, model and trainer; a run that cannot start leaves no empty directory."""
@@ -431,6 +446,7 @@ class LemursCLI(LightningCLI):
                     if self.run_directory is not None and self.run_directory.resumed:
                         warnings.filterwarnings("ignore", message="Checkpoint directory .* exists and is not empty")
                     super()._run_subcommand(subcommand)
+                self._tune()
             else:
                 method = getattr(self.trainer, subcommand)
                 results = method(**self._prepare_subcommand_kwargs(subcommand))
@@ -445,7 +461,9 @@ class LemursCLI(LightningCLI):
                     if subcommand == "fit":
                         best_by = BEST_BY[self.config[subcommand].get("best_by") or "closed_loop"]
                         best = self._checkpoint_callbacks.get("best")
-                        self.summary = write_fit_summary(run, self.trainer, recorder, self.model, best_by, best, error)
+                        self.summary = write_fit_summary(
+                            run, self.trainer, recorder, self.model, best_by, best, error, tuning=self._tuning_record
+                        )
                     else:
                         checkpoint = self.config[subcommand].get("ckpt_path")
                         self.summary = write_results(
@@ -454,6 +472,23 @@ class LemursCLI(LightningCLI):
             finally:
                 finish_wandb(self.trainer.loggers, exit_code=0 if error is None else 1)
                 self._clear_environment()
+
+    def _tune(self) -> None:
+        """The closed-loop tuning stage (:mod:`lemurs.training.tuning_stage`) after a completed fit
+        (on rank 0 only: the tuning is plain torch, one process)."""
+        tuning = self._tuning(self.config["fit"])
+        if not tuning.steps or self.trainer.interrupted or not self.trainer.is_global_zero:
+            return
+        best = self._checkpoint_callbacks.get("best")
+        path = Path(best.best_model_path) if best is not None and best.best_model_path else None
+        if path is None or not path.is_file():
+            raise FinetuneError("tuning needs checkpoints/best.ckpt, which no validation wrote; lower trainer.val_check_interval")
+        model = self.model
+        self._tuning_record = tune_run(
+            path, tuning, closed_loop_robots=model.closed_loop_robots, closed_loop_trials=model.closed_loop_trials,
+            closed_loop_seed=CLOSED_LOOP_SEED, loggers=self.trainer.loggers, first_step=int(self.trainer.global_step),
+            progress=True,
+        )  # fmt: skip
 
     def _clear_environment(self) -> None:
         if self._exported_environment:

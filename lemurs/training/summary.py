@@ -59,10 +59,13 @@ def write_fit_summary(
     best_by: str,
     best: ModelCheckpoint | None,
     error: BaseException | None,
+    tuning: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write and return ``summary.json`` (the keys of :data:`SUMMARY_KEYS`).
 
-    ``best_by`` is the metric that chose ``best.ckpt``, ``best`` its checkpoint callback.
+    ``best_by`` is the metric that chose ``best.ckpt``, ``best`` its checkpoint callback;
+    ``tuning`` the record of the closed-loop tuning stage, when the run had one
+    (:func:`lemurs.training.tuning_stage.tune_run`), kept under ``"tuning"``.
     """
     metadata = recorder.metadata
     final = trainer.callback_metrics.get("val_loss")
@@ -84,6 +87,8 @@ def write_fit_summary(
         "error": error_message(error, trainer.interrupted) or ("interrupted" if trainer.interrupted else None),
         "run_dir": str(run.path.resolve()),
     }
+    if tuning is not None:
+        summary["tuning"] = dict(tuning)
     if run.resumed:
         summary = keep_recorded(summary, run.path / SUMMARY_FILE)
     _write_json(run.path / SUMMARY_FILE, summary)

@@ -43,9 +43,11 @@ def new_entry(plan: RunPlan, runs_dir: Path, command: list[str]) -> dict[str, An
 
 
 def summary_metrics(summary: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The numbers of a run's ``summary.json`` its index entry keeps (:data:`METRIC_KEYS`)."""
     if not summary:
         return {}
-    return {key: summary.get(key) for key in METRIC_KEYS if key in summary}
+    flat = {**summary, "tuned_final_distance": (summary.get("tuning") or {}).get("tuned_final_distance")}
+    return {key: flat.get(key) for key in METRIC_KEYS if flat.get(key) is not None or key in summary}
 
 
 def decide(entry: dict[str, Any], previous: Mapping[str, Any] | None, rerun_failed: bool) -> str:

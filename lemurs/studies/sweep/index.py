@@ -24,9 +24,13 @@ from lemurs.files import atomic_write_text
 from lemurs.studies.sweep.errors import SweepError
 
 STATUSES = ("pending", "running", "completed", "failed", "interrupted", "skipped")
-#: The numbers of a run's ``summary.json`` that its index entry keeps.
+#: The numbers of a run's ``summary.json`` that its index entry keeps (``best_score``: the
+#: metric that chose ``best.ckpt``, the closed-loop validation by default; ``tuned_final_distance``:
+#: the tuning stage's policy on the same starts, from ``summary["tuning"]``, where the run had one).
 METRIC_KEYS = (
     "best_val_loss",
+    "best_score",
+    "tuned_final_distance",
     "final_val_loss",
     "untrained_val_loss",
     "parameters",
