@@ -185,3 +185,25 @@ def test_cli_writes_the_files_and_prints_the_table(tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "## Per task and backbone" in printed and "curves.png" in printed
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["comparison.md", "curves.png", "groups.csv", "runs.csv"]
+
+
+def test_tuned_runs_show_both_policies_closed_loop_distances(tmp_path):
+    sweep = make_sweep(tmp_path / "sweep")
+    hand = {0: (0.06, 0.015), 1: (0.05, 0.023), 2: (0.04, 0.019)}  # seed -> (best.ckpt, tuned.ckpt) [m]
+    for seed, (imitation, tuned) in hand.items():
+        path = sweep / "runs" / f"fixed_swapping-self_attention-s{seed}" / "summary.json"
+        summary = json.loads(path.read_text())
+        summary["tuning"] = {"imitation_final_distance": imitation, "tuned_final_distance": tuned}
+        path.write_text(json.dumps(summary))
+    result = compare(sweep)
+    groups = {(r["task"], r["backbone"]): r for r in rows(result["groups_csv"])}
+    attention = groups["fixed_swapping", "self_attention"]
+    assert float(attention["tuned_final_distance_mean"]) == pytest.approx((0.015 + 0.023 + 0.019) / 3)
+    assert float(attention["imitation_final_distance_std"]) == pytest.approx(0.01)
+    assert groups["fixed_swapping", "mlp"]["tuned_final_distance_mean"] == ""  # not tuned: an empty cell
+    markdown = result["markdown"].read_text()
+    assert "| tuned.ckpt closed-loop final distance (m) |" in markdown
+    assert "| 0.06 | 0.015 |" in markdown  # seed 0's row ends with both distances
+    # a sweep without tuned runs keeps its tables as they were
+    plain = compare(make_sweep(tmp_path / "plain"))
+    assert "closed-loop final distance" not in plain["markdown"].read_text()

@@ -10,7 +10,9 @@ index, every run directory below ``SWEEP_DIR`` holding a ``metrics.csv``) — ea
   task, log scale — the paper's Fig. 3 (left). Each curve starts at the untrained policy's
   validation loss (``untrained_val_loss``, logged at step 0) when the metric is ``val_loss``.
 - ``comparison.md``: a markdown table per (task, backbone[, variant]) group — best and final
-  validation loss mean ± std over seeds, parameter count, steps, wall time — and one row per run.
+  validation loss mean ± std over seeds, parameter count, steps, wall time, and, where runs
+  ended with the closed-loop tuning stage, the final distance to the goals of ``best.ckpt`` and
+  ``tuned.ckpt`` on the closed-loop validation starts (``summary.json["tuning"]``) — and one row per run.
 - ``groups.csv`` and ``runs.csv``: the same tables as CSV (mean and std in separate columns).
 
 Best is the minimum of the metric over the logged steps, final its last logged value; the
@@ -182,6 +184,13 @@ def _mean(values: Sequence[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
+#: Run-table keys from a tuned run's ``summary.json["tuning"]``, with their column titles.
+TUNING_COLUMNS = {
+    "imitation_final_distance": "best.ckpt closed-loop final distance (m)",
+    "tuned_final_distance": "tuned.ckpt closed-loop final distance (m)",
+}
+
+
 def _number(value: Any) -> float:
     try:
         return float(value)
@@ -214,6 +223,8 @@ def _run_row(record: RunRecord, metric: str, curve: tuple[np.ndarray, np.ndarray
         "parameters": summary.get("parameters"),
         "steps": steps_done,
         "wall_time_s": _number(summary.get("wall_time_s")),
+        "imitation_final_distance": _number((summary.get("tuning") or {}).get("imitation_final_distance")),
+        "tuned_final_distance": _number((summary.get("tuning") or {}).get("tuned_final_distance")),
         "run_dir": str(record.run_dir),
     }
 
@@ -363,6 +374,7 @@ def compare(
         best = [row[f"best_{metric}"] for row in members]
         final = [row[f"final_{metric}"] for row in members]
         wall = [row["wall_time_s"] for row in members]
+        distances = {key: [row[key] for row in members] for key in TUNING_COLUMNS}
         parameters = sorted({row["parameters"] for row in members if row["parameters"] is not None})
         steps = [row["steps"] for row in members if row["steps"] is not None]
         group_rows.append(
@@ -380,6 +392,7 @@ def compare(
                 "steps": int(round(_mean(steps))) if steps else None,
                 "wall_time_s_mean": _mean(wall),
                 "wall_time_s_std": _std(wall),
+                **{f"{key}_{stat}": fn(values) for key, values in distances.items() for stat, fn in (("mean", _mean), ("std", _std))},
             }
         )
 
@@ -401,6 +414,9 @@ def compare(
         ("steps", "steps"),
         ("wall time (s)", lambda r: mean_pm(r["wall_time_s_mean"], r["wall_time_s_std"])),
     ]
+    tuned = any(math.isfinite(row["tuned_final_distance"]) for row in run_rows)
+    if tuned:
+        group_columns += [(title, lambda r, k=key: mean_pm(r[f"{k}_mean"], r[f"{k}_std"])) for key, title in TUNING_COLUMNS.items()]
     run_columns: list[tuple[str, Any]] = [("run", "name"), ("task", "task"), ("backbone", "backbone")]
     if any(row["variant"] for row in run_rows):
         run_columns.append(("variant", "variant"))
@@ -413,6 +429,8 @@ def compare(
         ("steps", "steps"),
         ("wall time (s)", "wall_time_s"),
     ]
+    if tuned:
+        run_columns += [(title, key) for key, title in TUNING_COLUMNS.items()]
     markdown = "\n".join(
         [
             f"# Sweep {name}: {metric}",
