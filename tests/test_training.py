@@ -220,12 +220,11 @@ def test_wandb_offline_run_records_group_name_and_full_config(trained) -> None:
     assert full["data"]["trajectories"] == 4 and full["run_name"] == "fixed_swapping-self_attention-s0"
 
 
-def read_wandb_run(path: Path):
-    """The run record and the merged config of an offline ``run-*.wandb`` file.
+def wandb_records(path: Path) -> list:
+    """The ``wandb_internal_pb2.Record`` protobufs of an offline ``run-*.wandb`` file.
 
     The file is a LevelDB-style log (7-byte file header; 32 KiB blocks of records with a
-    7-byte header: checksum, little-endian length, type full/first/middle/last) of
-    ``wandb_internal_pb2.Record`` protobufs; group and name live in the ``run`` record.
+    7-byte header: checksum, little-endian length, type full/first/middle/last).
     """
     from wandb.proto import wandb_internal_pb2
 
@@ -250,10 +249,19 @@ def read_wandb_run(path: Path):
             pending += chunk
         elif kind == 4:
             records.append(pending + chunk)
-    run_record, config = None, {}
+    parsed = []
     for raw in records:
         record = wandb_internal_pb2.Record()
         record.ParseFromString(raw)
+        parsed.append(record)
+    return parsed
+
+
+def read_wandb_run(path: Path):
+    """The run record and the merged config of an offline ``run-*.wandb`` file (group and name
+    live in the ``run`` record)."""
+    run_record, config = None, {}
+    for record in wandb_records(path):
         kind = record.WhichOneof("record_type")
         if kind == "run":
             run_record = record.run

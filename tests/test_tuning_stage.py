@@ -44,6 +44,22 @@ def test_tuning_stage_writes_the_tuned_policy_beside_the_imitation_one(tmp_path)
     assert resolve_checkpoint(run_dir) == tuned and resolve_checkpoint(best) == best
 
 
+def test_tuning_objective_reaches_the_wandb_run(tmp_path) -> None:
+    summary = fit(test_training.tiny(tmp_path, *TUNING, "--tuning.steps", "2", "--model.closed_loop_trials", "1", wandb="offline"))
+    run_dir = tmp_path / "runs" / "fixed_swapping-self_attention-s0"
+    (run_file,) = (run_dir / "wandb").glob("offline-run-*/run-*.wandb")
+    logged = []
+    for record in test_training.wandb_records(run_file):
+        if record.WhichOneof("record_type") == "history":
+            items = {"/".join(item.nested_key) or item.key: json.loads(item.value_json) for item in record.history.item}
+            if "tune_objective" in items:
+                logged.append((items["trainer/global_step"], items["tune_objective"]))
+    history = read_checkpoint(run_dir / "checkpoints" / "tuned.ckpt")["hyper_parameters"]["finetune_history"]
+    assert summary["status"] == "completed"
+    assert [step for step, _ in logged] == [6, 7]
+    assert [value for _, value in logged] == pytest.approx([h["objective"] for h in history])
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
