@@ -95,6 +95,32 @@ def test_failed_tuning_keeps_the_imitation_run(tmp_path, monkeypatch, capsys) ->
     assert resolve_checkpoint(run_dir) == run_dir / "checkpoints" / "best.ckpt"
 
 
+def test_resuming_a_run_whose_tuning_failed_runs_the_stage(tmp_path, monkeypatch) -> None:
+    from lemurs.training import tuning_stage
+
+    real = tuning_stage.finetune
+    monkeypatch.setattr(tuning_stage, "finetune", lambda policy, **options: (_ for _ in ()).throw(KeyboardInterrupt()))
+    with pytest.raises(KeyboardInterrupt):
+        fit(test_training.tiny(tmp_path, *TUNING, "--model.closed_loop_trials", "2", name="r"))
+    run_dir = tmp_path / "runs" / "r"
+    assert json.loads((run_dir / "summary.json").read_text())["status"] == "failed"
+    rows_before = test_training.read_metrics(run_dir)
+    monkeypatch.setattr(tuning_stage, "finetune", real)
+    resumed = fit(test_training.tiny(tmp_path, *TUNING, "--model.closed_loop_trials", "2", "--ckpt_path", "last", name="r"))
+    assert resumed["status"] == "completed" and resumed["steps"] == 6 and resumed["tuning"]["steps"] == 3
+    assert (run_dir / "checkpoints" / "tuned.ckpt").is_file()
+    rows = test_training.read_metrics(run_dir)
+    # the training rows are kept as they were; the tuning rows follow them
+    def training_rows(table):
+        return [{key: value for key, value in row.items() if value} for row in table if row.get("train_loss") or row.get("val_loss")]
+
+    assert training_rows(rows) == training_rows(rows_before)
+    assert [int(row["step"]) for row in rows if row.get("tune_objective")] == [6, 7, 8]
+    # a finished tuned run is left as it is
+    again = fit(test_training.tiny(tmp_path, *TUNING, "--model.closed_loop_trials", "2", "--ckpt_path", "last", name="r"))
+    assert again == json.loads((run_dir / "summary.json").read_text())
+
+
 def test_closed_loop_bench_reads_the_tuned_policy_of_a_sweep_run(tmp_path) -> None:
     from lemurs.benchmarks.closed_loop import evaluated_checkpoints
 

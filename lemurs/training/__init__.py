@@ -39,7 +39,8 @@ rest, so the step column stays continuous (the file as it was is kept beside it)
 
 A resume never loses what the run recorded (:mod:`lemurs.training.resume`): a run whose last checkpoint
 is already at ``max_steps`` is left exactly as it is (``lemurs fit`` says so and exits 0; raise
-``--trainer.max_steps`` to train further), a resumed summary keeps the lowest ``best_val_loss``,
+``--trainer.max_steps`` to train further) — unless its config has a tuning stage that did not
+finish, which then runs, a resumed summary keeps the lowest ``best_val_loss``,
 and ``--ckpt_path last`` with a ``--run_name`` that does not exist is an error naming the runs
 that do.
 

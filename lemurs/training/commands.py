@@ -120,10 +120,10 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
     if isinstance(error, FinetuneError):
         where = ""
         if cli.run_directory is not None:
-            checkpoints = cli.run_directory.path / "checkpoints"
+            path = cli.run_directory.path
             where = (
-                f" (the imitation run is complete: checkpoints/best.ckpt, metrics and config kept in {cli.run_directory.path}; "
-                f"tune again with 'lemurs finetune {checkpoints / 'best.ckpt'} --out {checkpoints / 'tuned.ckpt'}')"
+                f" (the imitation run is complete: checkpoints/best.ckpt, metrics and config kept in {path}; the same "
+                f"command with --ckpt_path last --run_name {path.name} runs the stage again)"
             )
         print(f"{prog}: the closed-loop tuning stage failed: {' '.join(str(error).split())}{where}", file=sys.stderr)
         return 1

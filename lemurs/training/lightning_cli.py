@@ -33,6 +33,7 @@ from lemurs.training.datamodule import DemonstrationDataModule
 from lemurs.training.errors import ArgumentsChecked, ConfigError
 from lemurs.training.fit_help import LemursArgumentParser
 from lemurs.training.loggers import RunCSVLogger, create_wandb_logger, finish_wandb, resolve_wandb_mode
+from lemurs.checkpoints import TUNED_CHECKPOINT
 from lemurs.training.finetune import FinetuneError
 from lemurs.training.module import CLOSED_LOOP_SEED, LemursModule, module_keys
 from lemurs.training.resume import refuse_finished_run
@@ -206,6 +207,16 @@ class LemursCLI(LightningCLI):
         except (ValueError, TypeError, UnknownNameError) as error:
             raise ConfigError(f"the data config is invalid: {error}") from None
 
+    def _tuning_pending(self, run: RunDirectory, config: Namespace) -> bool:
+        """A resumed run whose imitation finished but whose tuning stage did not (it failed or was
+        interrupted): resuming it runs the stage, not nothing."""
+        if not run.resumed or not self._tuning(config).steps or (run.path / CHECKPOINT_DIR / TUNED_CHECKPOINT).is_file():
+            return False
+        try:
+            return json.loads((run.path / SUMMARY_FILE).read_text()).get("status") != "completed"
+        except (OSError, ValueError):
+            return False
+
     @staticmethod
     def _tuning(config: Namespace) -> ClosedLoopTuning:
         tuning = config.get("tuning")
@@ -270,7 +281,8 @@ class LemursCLI(LightningCLI):
                 run = RunDirectory(base, None if ckpt is None else Path(ckpt).expanduser().resolve())
         else:
             run = resolve_fit_run(config.run_root, run_name, ckpt)
-            refuse_finished_run(run, config.trainer.get("max_steps"), SUMMARY_FILE)
+            if not self._tuning_pending(run, config):
+                refuse_finished_run(run, config.trainer.get("max_steps"), SUMMARY_FILE)
         if run.checkpoint is not None and run.checkpoint != applied:
             config = self._apply_checkpoint_config(config, run.checkpoint)
             self._validate(config)

@@ -9,8 +9,10 @@ policy), logs its objective per step to the run's loggers after the training ste
 (``tune_objective``, ``tune_reach_n{N}``, ``tune_collision_n{N}``; wandb and metrics.csv), and
 scores both policies on the closed-loop validation starts that chose ``best.ckpt``
 (``model.closed_loop_robots``), recorded in ``summary.json`` under ``tuning``. A run whose
-tuning fails (a non-finite objective, a team size the policy cannot run) keeps everything the
-imitation wrote and ends ``failed`` with the reason.
+tuning fails (a non-finite objective) or is interrupted keeps everything the imitation wrote
+and ends ``failed`` with the reason; resuming it (``--ckpt_path last``) runs the stage again
+without training further. Options a policy cannot be tuned with (a team size its task or a
+fixed-size backbone rejects) are refused before any work.
 
 ``lemurs evaluate RUN_DIR`` and ``lemurs bench closed-loop --sweep`` read a tuned run's
 ``tuned.ckpt`` (:func:`lemurs.checkpoints.run_policy_checkpoint`).
