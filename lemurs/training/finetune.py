@@ -48,6 +48,12 @@ class FinetuneError(ValueError):
     """Bad input to the closed-loop tuning, or an objective that left the finite numbers."""
 
 
+def compiles_rollouts(policy: PortHamiltonianPolicy, choice: bool | None) -> bool:
+    """Whether the tuning rolls ``policy`` out compiled: ``choice``, or by default on a fixed graph
+    only (a time-varying graph meets one compiled graph per neighbourhood width: measured slower)."""
+    return (not policy.task.time_varying) if choice is None else bool(choice)
+
+
 def check_finetune_options(
     policy: PortHamiltonianPolicy,
     *,
@@ -198,8 +204,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise FinetuneError(f"--threads must be at least 1, got {args.threads}")
             torch.set_num_threads(args.threads)
         policy = load_policy(source)
-        compile_rollouts = (not policy.task.time_varying) if args.compile is None else args.compile
-        if compile_rollouts:
+        if compiles_rollouts(policy, args.compile):
             policy = load_policy(source, compile=True)
         options: dict[str, Any] = {
             "steps": args.steps, "lr": args.lr, "robots": list(args.robots), "trials": args.trials, "tail": args.tail,
@@ -220,7 +225,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-__all__ = ["FinetuneError", "check_finetune_options", "finetune", "main", "build_parser"]
+__all__ = ["FinetuneError", "check_finetune_options", "compiles_rollouts", "finetune", "main", "build_parser"]
 
 if __name__ == "__main__":
     raise SystemExit(main())

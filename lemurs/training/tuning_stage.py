@@ -30,7 +30,7 @@ from lemurs.compiled import execution_path
 from lemurs.head import PortHamiltonianPolicy
 from lemurs.numbers import finite_or_none
 from lemurs.training.closed_loop import DEFAULT_SAFE_DISTANCE, closed_loop_scores
-from lemurs.training.finetune import FinetuneError, check_finetune_options, finetune
+from lemurs.training.finetune import FinetuneError, check_finetune_options, compiles_rollouts, finetune
 
 __all__ = ["ClosedLoopTuning", "check_tuning", "tune_run"]
 
@@ -101,8 +101,7 @@ def tune_run(
     """
     begin = time.perf_counter()
     imitation = load_policy(best_checkpoint)
-    compile_rollouts = (not imitation.task.time_varying) if tuning.compile is None else bool(tuning.compile)
-    policy = load_policy(best_checkpoint, compile=compile_rollouts)
+    policy = load_policy(best_checkpoint, compile=compiles_rollouts(imitation, tuning.compile))
     options = tuning.finetune_options()
     history = finetune(policy, progress=progress, **options)
     for record in history:
