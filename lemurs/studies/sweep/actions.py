@@ -46,8 +46,11 @@ def summary_metrics(summary: Mapping[str, Any] | None) -> dict[str, Any]:
     """The numbers of a run's ``summary.json`` its index entry keeps (:data:`METRIC_KEYS`)."""
     if not summary:
         return {}
-    flat = {**summary, "tuned_final_distance": (summary.get("tuning") or {}).get("tuned_final_distance")}
-    return {key: flat.get(key) for key in METRIC_KEYS if flat.get(key) is not None or key in summary}
+    metrics = {key: summary.get(key) for key in METRIC_KEYS if key in summary}
+    tuned = (summary.get("tuning") or {}).get("tuned_final_distance")
+    if tuned is not None:
+        metrics["tuned_final_distance"] = tuned
+    return metrics
 
 
 def decide(entry: dict[str, Any], previous: Mapping[str, Any] | None, rerun_failed: bool) -> str:
