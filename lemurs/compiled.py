@@ -39,6 +39,7 @@ from torch import Tensor, nn
 
 from lemurs.backbones.base import TokenSet
 from lemurs.neighbourhood import live_edge_weights
+from lemurs.vector_field import euler_rollout
 
 STATE = 4
 VELOCITY = 2
@@ -64,6 +65,12 @@ DEFAULT_CACHE = os.path.join(os.path.expanduser("~"), ".cache", "lemurs", "induc
 #: 1.1-1.4x per training step, batch 100, n = 4; docs/benchmarks.md). Longer rollouts (the
 #: closed-loop validation, evaluation) keep one compiled call per step.
 UNROLL_MAX_STEPS = 8
+#: Graphs run without gradients (evaluation, closed-loop validation, no-grad rollouts) use
+#: Inductor's C++ wrapper: the kernels are called from C++ instead of a Python function, measured
+#: 1.26x per 64-robot step (fixed swapping, 0.83 -> 0.66 ms) and no slower to compile (20 s
+#: against 27 s cold). Training graphs keep the Python wrapper: there it measured 1.16x per step
+#: but doubled the cold compile (117 -> 240 s, batch 100, n = 4). docs/benchmarks.md.
+CPP_WRAPPER_WITHOUT_GRAD = True
 
 
 class CompileFallbackWarning(UserWarning):
@@ -179,11 +186,22 @@ def compiled_field(policy: Any, dynamics: str) -> Callable[..., Tensor]:
 
 def compile_function(function: Callable[..., Tensor]) -> Callable[..., Tensor]:
     """``torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)`` with Inductor's
-    on-disk cache and :data:`RECOMPILE_LIMIT`: the one place the head is compiled."""
+    on-disk cache and :data:`RECOMPILE_LIMIT`: the one place the head is compiled.
+
+    Calls without gradients run a second compilation of ``function`` with Inductor's C++
+    wrapper (:data:`CPP_WRAPPER_WITHOUT_GRAD`); calls with gradients the Python wrapper."""
     use_inductor_cache()
     dynamo = torch._dynamo.config
     dynamo.recompile_limit = max(dynamo.recompile_limit, RECOMPILE_LIMIT)
-    return torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)
+    with_grad = torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)
+    if not CPP_WRAPPER_WITHOUT_GRAD:
+        return with_grad
+    without_grad = torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES, options={"cpp_wrapper": True})
+
+    def by_grad_mode(*inputs: Tensor) -> Tensor:
+        return (with_grad if torch.is_grad_enabled() else without_grad)(*inputs)
+
+    return by_grad_mode
 
 
 def euler_window(
@@ -195,11 +213,11 @@ def euler_window(
     Shapes:
         start, goal: ``[B, n, 4]``; times: ``[K + 1]``; output: ``[K + 1, B, n, 4]``
     """
-    states = [start]
-    for index in range(times.shape[0] - 1):
-        step = times[index + 1] - times[index]
-        states.append(states[-1] + step * closed_loop_field(policy, dynamics, states[-1], goal, member, mask, weight))
-    return torch.stack(states)
+
+    def field(time: Tensor, state: Tensor) -> Tensor:
+        return closed_loop_field(policy, dynamics, state, goal, member, mask, weight)
+
+    return euler_rollout(field, start, times)
 
 
 def compiled_window(policy: Any, dynamics: str) -> Callable[..., Tensor]:

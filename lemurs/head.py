@@ -3,7 +3,8 @@
 A backbone encodes each ego's neighbourhood tokens three times — for R, J and H — and this
 head turns the encodings into ``J`` (skew), ``R`` (PSD) and ``H ≥ 0``, computes ``∇H`` by
 autograd of ``Σ_i H^(i)`` (which sums the neighbour terms ``∂H^(j)/∂x_i`` exactly), the
-policy ``u`` and rolls out the closed loop with torchdiffeq. Two structures:
+policy ``u`` and rolls out the closed loop (plain forward Euler, torchdiffeq for the other
+solvers and the adjoint). Two structures:
 
 * ``"matched"`` (default, spec §3.1): ``H = Σ_i ½‖v_i‖² + U(p)`` with ``U ≥ 0`` from the H
   backbone on position-only tokens, ``J = [[0, I], [−I, J_vv]]``, ``R = [[0, 0], [0, R_vv]]``.
@@ -40,7 +41,7 @@ from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding
 from lemurs.neighbourhood import CUTOFF_PLATEAU, expand_hops, gather_rows, live_edge_weights, padded_neighbourhoods, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
-from lemurs.vector_field import ClosedLoop, Evaluation
+from lemurs.vector_field import ClosedLoop, Evaluation, euler_rollout
 from lemurs.width_groups import encode, grouped_energies
 
 J_FORMS = ("gyrator", "general")
@@ -500,6 +501,8 @@ class PortHamiltonianPolicy(nn.Module):
         def integrate(field: nn.Module) -> Tensor:
             if self.adjoint and torch.is_grad_enabled():
                 return odeint_adjoint(field, state, times, method=method, adjoint_params=tuple(self.parameters()), **options)
+            if method == "euler":
+                return euler_rollout(field, state, times)
             return odeint(field, state, times, method=method, **options)
 
         if self.compile_enabled:

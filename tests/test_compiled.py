@@ -13,11 +13,13 @@ import warnings
 
 import pytest
 import torch
+from torchdiffeq import odeint
 
 from lemurs import compiled
 from lemurs.backbones import list_backbones
 from lemurs.backbones.base import TokenSet
 from lemurs.head import STRUCTURES, create_policy
+from lemurs.vector_field import ClosedLoop
 
 ROBOTS = 4
 BATCH = 3
@@ -96,7 +98,7 @@ def test_euler_window_is_the_euler_rollout(backbone: str) -> None:
     times = torch.arange(WINDOW_STEPS + 1, dtype=state.dtype) * eager.task.step
     member, mask, weight = eager.neighbourhoods(state)
     window = compiled.euler_window(eager, "robots", state.requires_grad_(True), goal, times, member, mask, weight)
-    reference = eager.rollout(state, goal, WINDOW_STEPS)
+    reference = odeint(ClosedLoop(eager, goal, "robots"), state, times, method="euler")
     torch.testing.assert_close(window, reference, rtol=1e-12, atol=1e-12)
     parameters = list(eager.parameters())
     ours = torch.autograd.grad(window[1:].pow(2).sum(), parameters, allow_unused=True)
@@ -225,6 +227,41 @@ def test_compiled_matches_eager_small_case() -> None:
     two-step training window (the cold compile grows with the steps of a window; the no-grad
     graphs are compiled in the slow matrix)."""
     assert_compiled_matches_eager("self_attention", steps=2, no_grad_too=False, backbone_options={"hidden_features": ()})
+
+
+def test_compile_function_uses_the_cpp_wrapper_without_gradients_only(monkeypatch: pytest.MonkeyPatch) -> None:
+    """One compilation per grad mode: calls without gradients go to the one with Inductor's C++
+    wrapper, calls with gradients to the default (Python-wrapper) one."""
+    made: list[dict] = []
+
+    def fake_compile(function, **settings):
+        made.append(settings.get("options") or {})
+        tag = len(made)
+        return lambda *inputs: (tag, function(*inputs))
+
+    monkeypatch.setattr(torch, "compile", fake_compile)
+    function = compiled.compile_function(lambda value: value + 1)
+    assert sorted(bool(options.get("cpp_wrapper")) for options in made) == [False, True]
+    cpp_tag = 1 + [bool(options.get("cpp_wrapper")) for options in made].index(True)
+    with torch.no_grad():
+        tag, value = function(torch.ones(()))
+    assert tag == cpp_tag and float(value) == 2.0
+    tag, _ = function(torch.ones(()))
+    assert tag != cpp_tag
+
+
+def test_compiled_no_grad_rollout_matches_eager_small_case() -> None:
+    """A no-grad compiled rollout (the C++-wrapper graphs: evaluation, closed-loop validation),
+    a fixed-graph window and the per-step field of a longer rollout, against eager."""
+    eager, fast, state, goal = _pair("self_attention", backbone_options={"hidden_features": ()})
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("error", compiled.CompileFallbackWarning)
+        short = fast.rollout(state, goal, 2)
+        long = fast.rollout(state, goal, compiled.UNROLL_MAX_STEPS + 1)
+        torch.testing.assert_close(short, eager.rollout(state, goal, 2), rtol=1e-9, atol=1e-12)
+        torch.testing.assert_close(long, eager.rollout(state, goal, compiled.UNROLL_MAX_STEPS + 1), rtol=1e-9, atol=1e-12)
+    checks = compiled.compiled_state(fast)
+    assert checks.fallback is None and checks.checked == {False} and checks.windows_checked == {False}
 
 
 @pytest.mark.slow

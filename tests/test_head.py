@@ -285,6 +285,31 @@ def test_rollout_is_euler_of_the_robot_dynamics_and_policy():
             assert torch.allclose(trajectory[step + 1], x, atol=1e-5)
 
 
+@pytest.mark.parametrize("task_name", list_tasks())
+def test_euler_rollout_is_torchdiffeqs_euler(task_name):
+    """The head's Euler loop gives torchdiffeq's ``euler`` on the same grid: the same states
+    bit for bit, and the same parameter and start-state gradients."""
+    from torchdiffeq import odeint
+
+    from lemurs.vector_field import ClosedLoop
+
+    policy = randomise(paper_policy("self_attention", task_name, robots=6), 3).double()
+    state, goal = random_state(policy.task, 2, 1)
+    state, goal = state.double().requires_grad_(True), goal.double()
+    times = torch.arange(7, dtype=state.dtype) * policy.task.step
+    ours = policy.rollout(state, goal, steps=6)
+    theirs = odeint(ClosedLoop(policy, goal), state, times, method="euler")
+    assert torch.equal(ours, theirs)
+    inputs = [state, *policy.parameters()]
+    probe = torch.randn_like(ours)
+    mine = torch.autograd.grad((ours * probe).sum(), inputs, allow_unused=True)
+    expected = torch.autograd.grad((theirs * probe).sum(), inputs, allow_unused=True)
+    for a, b in zip(mine, expected):
+        assert (a is None) == (b is None)
+        if b is not None:
+            torch.testing.assert_close(a, b, rtol=1e-10, atol=1e-13)
+
+
 @pytest.mark.parametrize("backbone", ALL)
 def test_desired_flow_dynamics_and_matching_error(backbone):
     """Executed and desired fields, and the matching residual ‖[(J − R)∇H]_p − v‖ from dense J, R and a finite-difference ∇H."""
