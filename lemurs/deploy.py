@@ -27,7 +27,7 @@ from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
 from lemurs.head import STATE, VELOCITY, PortHamiltonianPolicy
-from lemurs.neighbourhood import padded_neighbourhoods
+from lemurs.tasks.graphs import padded_neighbourhoods
 
 _GYRATOR = torch.tensor([[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0]])
 #: ``[[0, 1], [−1, 0]]`` on the velocity block, the matched head's gyrator ``J_vv``.

@@ -3,8 +3,7 @@
 A backbone encodes each ego's neighbourhood tokens three times — for R, J and H — and this
 head turns the encodings into ``J`` (skew), ``R`` (PSD) and ``H ≥ 0``, computes ``∇H`` by
 autograd of ``Σ_i H^(i)`` (which sums the neighbour terms ``∂H^(j)/∂x_i`` exactly), the
-policy ``u`` and rolls out the closed loop (plain forward Euler, torchdiffeq for the other
-solvers and the adjoint). Two structures:
+policy ``u`` and rolls out the closed loop (forward Euler; torchdiffeq's other solvers). Two structures:
 
 * ``"matched"`` (default, spec §3.1): ``H = Σ_i ½‖v_i‖² + U(p)`` with ``U ≥ 0`` from the H
   backbone on position-only tokens, ``J = [[0, I], [−I, J_vv]]``, ``R = [[0, 0], [0, R_vv]]``.
@@ -38,7 +37,7 @@ from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
 from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding, paper_energy_tokens, squash_tokens
-from lemurs.neighbourhood import CUTOFF_PLATEAU, expand_hops, gather_rows, live_edge_weights, padded_neighbourhoods, relative_from_members
+from lemurs.neighbourhood import CUTOFF_PLATEAU, expand_hops, gather_rows, live_edge_weights, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
 from lemurs.vector_field import ClosedLoop, Evaluation, euler_rollout
@@ -267,8 +266,7 @@ class PortHamiltonianPolicy(nn.Module):
         key = (batch, robots, state.device, state.dtype)
         if not task.time_varying and key in self._neighbourhood_cache:
             return self._neighbourhood_cache[key]
-        graph = task.graph(state.detach())
-        member, mask, weight = padded_neighbourhoods(graph)
+        member, mask, weight = task.neighbourhoods(state.detach())
         if self.hops > 1:
             member, mask, weight = expand_hops(member, mask, weight, self.hops)
         weight = weight.to(state.dtype)
@@ -501,9 +499,7 @@ class PortHamiltonianPolicy(nn.Module):
         def integrate(field: nn.Module) -> Tensor:
             if self.adjoint and torch.is_grad_enabled():
                 return odeint_adjoint(field, state, times, method=method, adjoint_params=tuple(self.parameters()), **options)
-            if method == "euler":
-                return euler_rollout(field, state, times)
-            return odeint(field, state, times, method=method, **options)
+            return euler_rollout(field, state, times) if method == "euler" else odeint(field, state, times, method=method, **options)
 
         if self.compile_enabled:
             from lemurs import compiled

@@ -1,5 +1,5 @@
-"""From a task's communication graph to padded per-ego neighbourhoods and token features
-(spec §3, "Inputs for R and J" and "Inputs for H")."""
+"""Padded per-ego neighbourhoods (from :meth:`lemurs.tasks.Task.neighbourhoods`) to k hops
+and token features (spec §3, "Inputs for R and J" and "Inputs for H")."""
 
 from __future__ import annotations
 
@@ -7,7 +7,6 @@ import torch
 from torch import Tensor
 
 from lemurs.backbones.base import TokenSet
-from lemurs.tasks.graphs import Graph
 
 
 def gather_rows(source: Tensor, index: Tensor) -> Tensor:
@@ -18,37 +17,6 @@ def gather_rows(source: Tensor, index: Tensor) -> Tensor:
         source: ``[M, *F]``; index: ``[*I]`` → ``[*I, *F]``
     """
     return source.index_select(0, index.reshape(-1)).view(*index.shape, *source.shape[1:])
-
-
-def padded_neighbourhoods(graph: Graph) -> tuple[Tensor, Tensor, Tensor]:
-    """One-hop neighbourhoods ``S_i = {i} ∪ N_i`` as padded slots, self first.
-
-    Cost is O(E): one sort of the edge list and a scatter; nothing is dense over the team.
-
-    Shapes:
-        output: member ``[N, S]`` (long), mask ``[N, S]`` (bool), weight ``[N, S]``
-        with ``N = batch * robots`` and ``S`` the largest ``|S_i|`` in the batch.
-    """
-    source, target = graph.edge_index
-    nodes = graph.num_nodes
-    device = source.device
-    # Self loop first within each ego, then the neighbours in increasing index.
-    key = target * (nodes + 1) + torch.where(source == target, 0, source + 1)
-    order = torch.argsort(key)
-    source, target, weight = source[order], target[order], graph.edge_weight[order]
-    degree = torch.bincount(target, minlength=nodes)
-    slots = int(degree.max()) if nodes else 1
-    start = torch.cumsum(degree, 0) - degree
-    slot = torch.arange(source.numel(), device=device) - start[target]
-    member = torch.arange(nodes, device=device).unsqueeze(1).repeat(1, slots)
-    member[target, slot] = source
-    mask = torch.zeros(nodes, slots, dtype=torch.bool, device=device)
-    mask[target, slot] = True
-    padded_weight = torch.zeros(nodes, slots, dtype=graph.edge_weight.dtype, device=device)
-    padded_weight[target, slot] = weight
-    if nodes and not bool((member[:, 0] == torch.arange(nodes, device=device)).all() and mask[:, 0].all()):
-        raise ValueError("the task's graph must contain a self loop for every robot (spec §1)")
-    return member, mask, padded_weight
 
 
 def expand_hops(member: Tensor, mask: Tensor, weight: Tensor, hops: int) -> tuple[Tensor, Tensor, Tensor]:

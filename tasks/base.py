@@ -22,7 +22,7 @@ from typing import Any, Callable, ClassVar
 import torch
 from torch import Tensor
 
-from .graphs import Graph
+from .graphs import Graph, padded_neighbourhoods
 
 __all__ = [
     "CONTROL_DIM",
@@ -236,6 +236,12 @@ class Task:
     def graph(self, state: Tensor) -> Graph:
         """Communication graph of every team in ``state`` ``[B, n, 4]`` (see :class:`Graph`)."""
         raise NotImplementedError
+
+    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The one-hop neighbourhoods of :meth:`graph` as padded slots (member, mask, weight
+        ``[B·n, S]``, self first; :func:`~lemurs.tasks.graphs.padded_neighbourhoods`). Disk-graph
+        tasks build them without the edge list for small teams."""
+        return padded_neighbourhoods(self.graph(state))
 
     def edge_weight(self, distance: Tensor) -> Tensor:
         """The weighted adjacency ``A_ij`` of an edge of length ``distance`` (``[E] → [E]``).

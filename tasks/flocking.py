@@ -9,7 +9,7 @@ import torch
 from torch import Tensor
 
 from .base import Task, check_positive_int, sigma_norm_of_distance
-from .graphs import Graph, disk_graph, disk_pairs
+from .graphs import Graph, disk_graph, disk_neighbourhoods, disk_pairs
 from .registry import register_task
 
 
@@ -143,6 +143,11 @@ class FlockingTask(Task):
         """Disk graph of range r = 1.2 with the bump weights a_ij (self loops weight 1)."""
         self._check_state(state)
         return disk_graph(state[..., :2], self.communication_range, self.edge_weight)
+
+    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The disk neighbourhoods of :meth:`graph`, padded (:func:`~lemurs.tasks.graphs.disk_neighbourhoods`)."""
+        self._check_state(state)
+        return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
 
     def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """Olfati-Saber's law (class docstring), summed over the non-self disk edges.

@@ -1,7 +1,9 @@
-"""Communication graphs (spec §2): the :class:`Graph` edge list and the ring and disk graphs.
+"""Communication graphs (spec §2): the :class:`Graph` edge list, the ring and disk graphs, and
+the padded per-ego neighbourhoods the head reads.
 
 :func:`ring_graph` is cached and state independent; :func:`disk_graph` uses brute force for
-small teams and a vectorised cell list for large ones (plain torch).
+small teams and a vectorised cell list for large ones (plain torch); :func:`disk_neighbourhoods`
+pads a small team's disk neighbourhoods straight from its pairwise distances.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_pairs", "neighbour_edges", "ring_graph", "ring_pairs", "squared_norm", "upper_pairs"]
+__all__ = ["CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_pairs", "neighbour_edges", "ring_graph", "padded_neighbourhoods", "ring_pairs", "squared_norm", "upper_pairs", "disk_neighbourhoods"]
 
 
 @dataclass(frozen=True)
@@ -291,3 +293,70 @@ def neighbour_edges(graph: Graph) -> tuple[Tensor, Tensor]:
     source, target = graph.edge_index
     keep = source != target
     return source[keep], target[keep]
+
+
+def padded_neighbourhoods(graph: Graph) -> tuple[Tensor, Tensor, Tensor]:
+    """One-hop neighbourhoods ``S_i = {i} ∪ N_i`` as padded slots, self first.
+
+    Cost is O(E): one sort of the edge list and a scatter; nothing is dense over the team.
+
+    Shapes:
+        output: member ``[N, S]`` (long), mask ``[N, S]`` (bool), weight ``[N, S]``
+        with ``N = batch * robots`` and ``S`` the largest ``|S_i|`` in the batch.
+    """
+    source, target = graph.edge_index
+    nodes = graph.num_nodes
+    device = source.device
+    # Self loop first within each ego, then the neighbours in increasing index.
+    key = target * (nodes + 1) + torch.where(source == target, 0, source + 1)
+    order = torch.argsort(key)
+    source, target, weight = source[order], target[order], graph.edge_weight[order]
+    degree = torch.bincount(target, minlength=nodes)
+    slots = int(degree.max()) if nodes else 1
+    start = torch.cumsum(degree, 0) - degree
+    slot = torch.arange(source.numel(), device=device) - start[target]
+    member = torch.arange(nodes, device=device).unsqueeze(1).repeat(1, slots)
+    member[target, slot] = source
+    mask = torch.zeros(nodes, slots, dtype=torch.bool, device=device)
+    mask[target, slot] = True
+    padded_weight = torch.zeros(nodes, slots, dtype=graph.edge_weight.dtype, device=device)
+    padded_weight[target, slot] = weight
+    if nodes and not bool((member[:, 0] == torch.arange(nodes, device=device)).all() and mask[:, 0].all()):
+        raise ValueError("the task's graph must contain a self loop for every robot (spec §1)")
+    return member, mask, padded_weight
+
+
+def disk_neighbourhoods(
+    positions: Tensor, radius: float, weight: Callable[[Tensor], Tensor]
+) -> tuple[Tensor, Tensor, Tensor]:
+    """:func:`padded_neighbourhoods` of :func:`disk_graph`, ``S_i = {j : ‖p_i − p_j‖ < radius}``
+    (self first, then the neighbours in increasing index), the same tensors bit for bit.
+
+    Teams of up to :data:`CELL_LIST_THRESHOLD` robots (where :func:`disk_pairs` tests every pair
+    anyway) are padded straight from the ``[B, n, n]`` distances with one sort per ego, about a
+    dozen operations instead of the edge list's sort and scatters; larger teams go through the
+    edge list (cost ∝ edges).
+
+    Shapes:
+        positions: ``[B, n, 2]`` → member ``[B·n, S]`` (long), mask ``[B·n, S]`` (bool), weight ``[B·n, S]``
+    """
+    batch, robots, _ = positions.shape
+    if robots > CELL_LIST_THRESHOLD:
+        return padded_neighbourhoods(disk_graph(positions, radius, weight))
+    x, y = positions[..., 0], positions[..., 1]
+    # p_j − p_i has the sign of p_high − p_low flipped for j < i: the squares are the same floats
+    squared = squared_norm(x.unsqueeze(1) - x.unsqueeze(2), y.unsqueeze(1) - y.unsqueeze(2))  # [B, i, j]
+    local = torch.arange(robots, device=positions.device)
+    ego = local.view(1, robots, 1)
+    itself = local == ego
+    # every robot is its own first member, even one whose position is NaN (as in the edge list)
+    key = torch.where(itself, -1, torch.where(squared < radius * radius, local, robots))
+    slots = int((key < robots).sum(-1).max()) if batch * robots else 1
+    key = key.sort(dim=-1).values[..., :slots]  # self (-1), the neighbours, then padding (n)
+    mask = key < robots
+    neighbour = torch.where(mask & (key >= 0), key, ego)
+    zero = torch.zeros((), dtype=squared.dtype, device=squared.device)
+    distance = torch.where(key < 0, zero, torch.sqrt(squared.gather(-1, neighbour)))  # self: 0
+    padded_weight = torch.where(mask, weight(distance), zero)
+    member = neighbour + (torch.arange(batch, device=positions.device) * robots).view(batch, 1, 1)
+    return member.reshape(-1, slots), mask.reshape(-1, slots), padded_weight.reshape(-1, slots)

@@ -7,7 +7,7 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
-from .graphs import Graph, disk_graph, disk_pairs
+from .graphs import Graph, disk_graph, disk_neighbourhoods, disk_pairs
 from .registry import register_task
 from .swapping import SwappingTask
 
@@ -46,6 +46,11 @@ class TimeVaryingSwappingTask(SwappingTask):
         """Disk graph of range l = 2.4 m with sigmoid weights (see the class docstring)."""
         self._check_state(state)
         return disk_graph(state[..., :2], self.communication_range, self.edge_weight)
+
+    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The disk neighbourhoods of :meth:`graph`, padded (:func:`~lemurs.tasks.graphs.disk_neighbourhoods`)."""
+        self._check_state(state)
+        return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
 
     def _neighbour_pairs(self, state: Tensor) -> tuple[Tensor, Tensor]:
         first, second, _ = disk_pairs(

@@ -18,7 +18,8 @@ import torch
 import lemurs
 from lemurs.backbones import backbone_class, list_backbones
 from lemurs.head import PortHamiltonianPolicy
-from lemurs.neighbourhood import expand_hops, padded_neighbourhoods
+from lemurs.neighbourhood import expand_hops
+from lemurs.tasks.graphs import padded_neighbourhoods
 from lemurs.tasks import list_tasks
 
 ALL = list_backbones()

@@ -16,7 +16,7 @@ from lemurs.registry import UnknownNameError
 from lemurs.tasks import Task, create_task, list_tasks
 from lemurs.tasks import distances, graphs
 from lemurs.tasks.base import robot_dynamics
-from lemurs.tasks.graphs import Graph, disk_graph, disk_pairs, ring_graph
+from lemurs.tasks.graphs import Graph, disk_graph, disk_neighbourhoods, disk_pairs, padded_neighbourhoods, ring_graph
 from lemurs.tasks.distances import demonstration_metrics, min_inter_robot_distance
 
 TASKS = list_tasks()  # a task registered later is picked up by every task-parametrised test
@@ -309,6 +309,35 @@ def test_cell_list_equals_brute_force(robots, batch, radius, cells_per_robot, mo
     nan_node = (batch - 1) * robots + 2
     source, target = graph_cells.edge_index
     assert source[target == nan_node].tolist() == [nan_node]
+
+
+def test_disk_neighbourhoods_hand_example():
+    """Robots at x = 0, 1, 3 with range 1.5: 0 and 1 hear each other, 2 is alone (one padding
+    slot: mask False, weight 0, member itself); weight(d) = d + 10 marks each slot's distance."""
+    positions = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]]])
+    member, mask, weight = disk_neighbourhoods(positions, 1.5, lambda d: d + 10)
+    assert member.tolist() == [[0, 1], [1, 0], [2, 2]]
+    assert mask.tolist() == [[True, True], [True, True], [True, False]]
+    assert weight.tolist() == [[10.0, 11.0], [10.0, 11.0], [10.0, 0.0]]
+
+
+@pytest.mark.parametrize("name", TASKS)
+@pytest.mark.parametrize("robots", [4, 12, 64, 66])
+def test_neighbourhoods_are_the_padded_graph(name, robots):
+    """``task.neighbourhoods`` (padded straight from the distances for small disk-graph teams)
+    equals the padded edge list of ``task.graph``, bit for bit: sampled starts, a spread team,
+    coincident robots and a robot whose position is NaN (only its self slot)."""
+    task = create_task(name, robots=robots)
+    state, _ = task.sample_initial(3, torch.Generator().manual_seed(robots))
+    spread = state.clone()
+    spread[..., :2] = (torch.rand(3, robots, 2, generator=torch.Generator().manual_seed(1)) - 0.5) * math.sqrt(robots) * 1.5
+    spread[0, 1, :2] = spread[0, 0, :2]
+    spread[2, 3, :2] = float("nan")
+    for case in (state, spread):
+        ours = task.neighbourhoods(case)
+        reference = padded_neighbourhoods(task.graph(case))
+        for mine, expected in zip(ours, reference):
+            assert mine.dtype == expected.dtype and torch.equal(mine, expected)
 
 
 @pytest.mark.parametrize("name", TIME_VARYING)

@@ -12,7 +12,8 @@ import torch
 from lemurs import width_groups
 from lemurs.backbones import TokenSet, backbone_class, create_backbone, list_backbones
 from lemurs.head import create_policy
-from lemurs.neighbourhood import energy_tokens, padded_neighbourhoods, relative_states
+from lemurs.neighbourhood import energy_tokens, relative_states
+from lemurs.tasks.graphs import padded_neighbourhoods
 from lemurs.tasks import create_task
 
 torch.set_num_threads(1)
