@@ -68,7 +68,7 @@ UNROLL_MAX_STEPS = 8
 #: Graphs run without gradients (evaluation, closed-loop validation, no-grad rollouts) use
 #: Inductor's C++ wrapper: the kernels are called from C++ instead of a Python function, measured
 #: 1.26x per 64-robot step (fixed swapping, 0.83 -> 0.66 ms) and no slower to compile (20 s
-#: against 27 s cold). Training graphs keep the Python wrapper: there it measured 1.16x per step
+#: against 27 s cold). Training graphs keep the Python wrapper: there it measured 1.19x per step
 #: but doubled the cold compile (117 -> 240 s, batch 100, n = 4). docs/benchmarks.md.
 CPP_WRAPPER_WITHOUT_GRAD = True
 
