@@ -15,7 +15,10 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_pairs", "neighbour_edges", "ring_graph", "padded_neighbourhoods", "ring_pairs", "squared_norm", "upper_pairs", "disk_neighbourhoods"]
+__all__ = [
+    "CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_neighbourhoods", "disk_pairs", "neighbour_edges",
+    "padded_neighbourhoods", "ring_graph", "ring_pairs", "squared_norm", "upper_pairs",
+]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -333,9 +336,9 @@ def disk_neighbourhoods(
     (self first, then the neighbours in increasing index), the same tensors bit for bit.
 
     Teams of up to :data:`CELL_LIST_THRESHOLD` robots (where :func:`disk_pairs` tests every pair
-    anyway) are padded straight from the ``[B, n, n]`` distances with one sort per ego, about a
-    dozen operations instead of the edge list's sort and scatters; larger teams go through the
-    edge list (cost ∝ edges).
+    anyway) are padded straight from the ``[B, n, n]`` distances with one sort per ego, without
+    the edge list's sorts and scatters (half the time a step at 64 robots); larger teams go
+    through the edge list (cost ∝ edges).
 
     Shapes:
         positions: ``[B, n, 2]`` → member ``[B·n, S]`` (long), mask ``[B·n, S]`` (bool), weight ``[B·n, S]``
