@@ -5,10 +5,14 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 ``∇H = ∂(Σ_i H^(i))/∂x`` comes from :func:`torch.func.grad` (``torch.compile`` refuses
 ``autograd.grad(create_graph=True)``); the rest is the head's own code
 (:meth:`~lemurs.head.PortHamiltonianPolicy.tokens_of_members`, ``hamiltonian``, the R and J
-operators), traced whole (``fullgraph=True``). Time-varying graphs are rebuilt eagerly at every
-evaluation (as in eager) and their padded neighbourhoods, bucketed to an even number of slots
-(:func:`bucketed_slots`), handed to the compiled function; graphs are static, one per batch
-size, team size and slot bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process. A
+operators), traced whole (``fullgraph=True``). A time-varying graph whose task builds its
+neighbourhoods in a given number of slots (``Task.neighbourhoods_in_slots``: the disk graphs of
+up to 64 robots) is built inside the compiled function, in as many slots as the previous
+evaluation needed (rounded up to even, :func:`bucket_width`), and again wider where that fell
+short (:func:`slotted_field`); other time-varying graphs are rebuilt eagerly at every evaluation
+(as in eager) and their padded neighbourhoods, bucketed the same way (:func:`bucketed_slots`),
+handed to the compiled function. Graphs are static, one per batch size, team size and slot
+bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process. A
 short Euler rollout on a fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps)
 is compiled whole instead, one call for the window (:func:`euler_window`).
 
@@ -234,17 +238,22 @@ def compiled_window(policy: Any, dynamics: str) -> Callable[..., Tensor]:
     return fields[key]
 
 
-def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Neighbourhoods padded to an even number of slots, ``S → 2⌈S/2⌉``, so that a time-varying
-    graph's changing largest neighbourhood maps to half as many compiled shapes. Padding slots
+def bucket_width(slots: int) -> int:
+    """``2⌈S/2⌉``: the padded width of a time-varying graph's neighbourhoods under compile, so
+    that its changing largest neighbourhood maps to half as many compiled shapes. Padding slots
     (mask False, weight 0, member the ego) change nothing the head computes, but cost as much as
-    real ones, hence no coarser buckets.
+    real ones, hence no coarser buckets."""
+    return max(2, slots + slots % 2)
+
+
+def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Neighbourhoods padded to :func:`bucket_width` slots.
 
     Shapes:
         member, mask, weight: ``[N, S]`` → ``[N, S']``
     """
     slots = member.shape[1]
-    bucket = slots + slots % 2
+    bucket = bucket_width(slots)
     if bucket == slots:
         return member, mask, weight
     extra = bucket - slots
@@ -255,9 +264,32 @@ def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor
     )
 
 
+def slotted_field(policy: Any, dynamics: str) -> Callable[..., tuple[Tensor, Tensor]]:
+    """:func:`compile_function` of ``(state, goal, slots) → (dx/dt, needed)``: the task's
+    neighbourhoods of ``state`` in ``slots`` slots (``Task.neighbourhoods_in_slots``, detached
+    as in eager), then :func:`closed_loop_field` on them, one graph per slot count; ``needed``
+    is the slots the neighbourhoods need, so a caller whose ``slots`` fell short evaluates again
+    wider (kept in the policy's :class:`CompiledState`)."""
+    fields = compiled_state(policy).fields
+    key = f"slotted/{dynamics}"
+    if key not in fields:
+
+        def field_of(state: Tensor, goal: Tensor, slots: int) -> tuple[Tensor, Tensor]:
+            task = policy.task_for(state.shape[1])
+            member, mask, weight, needed = task.neighbourhoods_in_slots(state.detach(), slots)
+            return closed_loop_field(policy, dynamics, state, goal, member, mask, weight.to(state.dtype)), needed
+
+        fields[key] = compile_function(field_of)
+    return fields[key]
+
+
 class CompiledClosedLoop(nn.Module):
-    """``f(t, x)`` for torchdiffeq: eager neighbourhoods (the graph of the current positions),
-    then the compiled field (a module, for the adjoint)."""
+    """``f(t, x)`` for torchdiffeq: the compiled field on the graph of the current positions
+    (a module, for the adjoint).
+
+    Where the task builds its time-varying neighbourhoods in given slots, they are built inside
+    the compiled call (:func:`slotted_field`) in the slots the previous call needed; else
+    eagerly, then handed to :func:`compiled_field`."""
 
     def __init__(self, policy: Any, goal: Tensor, dynamics: str) -> None:
         super().__init__()
@@ -265,14 +297,27 @@ class CompiledClosedLoop(nn.Module):
         self.goal = goal
         self.dynamics = dynamics
         self.field = compiled_field(policy, dynamics)
+        self.slots: int | None = None  # slots of the next slotted call; 0: neighbourhoods built eagerly
 
     def forward(self, time: Tensor, state: Tensor) -> Tensor:
-        member, mask, weight = self.policy.neighbourhoods(state)
-        if self.policy.task_for(state.shape[1]).time_varying:
-            member, mask, weight = bucketed_slots(member, mask, weight)
         if torch.is_grad_enabled() and not state.requires_grad:
             # the start of a training rollout: the same graph as every later step (one compile)
             state = state.detach().requires_grad_(True)
+        if self.slots is None:
+            task = self.policy.task_for(state.shape[1])
+            slotted = task.time_varying and self.policy.hops == 1
+            self.slots = bucket_width(1) if slotted and task.neighbourhoods_in_slots(state.detach(), 1) is not None else 0
+        if self.slots:
+            field = slotted_field(self.policy, self.dynamics)
+            flow, needed = field(state, self.goal, self.slots)
+            needed = bucket_width(int(needed))
+            if needed > self.slots:  # a neighbourhood outgrew the slots: again, wide enough
+                flow, _ = field(state, self.goal, needed)
+            self.slots = needed
+            return flow
+        member, mask, weight = self.policy.neighbourhoods(state)
+        if self.policy.task_for(state.shape[1]).time_varying:
+            member, mask, weight = bucketed_slots(member, mask, weight)
         return self.field(state, self.goal, member, mask, weight)
 
 

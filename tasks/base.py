@@ -243,6 +243,19 @@ class Task:
         tasks build them without the edge list for small teams."""
         return padded_neighbourhoods(self.graph(state))
 
+    def neighbourhoods_in_slots(self, state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
+        """:meth:`neighbourhoods` in exactly ``slots`` slots (the rest padding) and the slots
+        they need, in operations whose shapes ``slots`` fixes, or ``None`` where this task (at
+        this team size) builds them eagerly only (the default). A compiled time-varying rollout
+        builds them inside its graph, and again wider where ``slots`` fell short
+        (:mod:`lemurs.compiled`). Disk-graph tasks: teams of up to 64 robots
+        (:func:`~lemurs.tasks.graphs.disk_neighbourhoods_in_slots`).
+
+        Shapes:
+            state: ``[B, n, 4]`` → member, mask, weight ``[B·n, slots]``; needed ``[]`` (long)
+        """
+        return None
+
     def edge_weight(self, distance: Tensor) -> Tensor:
         """The weighted adjacency ``A_ij`` of an edge of length ``distance`` (``[E] → [E]``).
 

@@ -9,7 +9,14 @@ import torch
 from torch import Tensor
 
 from .base import Task, check_positive_int, sigma_norm_of_distance
-from .graphs import Graph, disk_graph, disk_neighbourhoods, disk_pairs
+from .graphs import (
+    CELL_LIST_THRESHOLD,
+    Graph,
+    disk_graph,
+    disk_neighbourhoods,
+    disk_neighbourhoods_in_slots,
+    disk_pairs,
+)
 from .registry import register_task
 
 
@@ -148,6 +155,12 @@ class FlockingTask(Task):
         """The disk neighbourhoods of :meth:`graph`, padded (:func:`~lemurs.tasks.graphs.disk_neighbourhoods`)."""
         self._check_state(state)
         return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
+
+    def neighbourhoods_in_slots(self, state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
+        """:meth:`neighbourhoods` in ``slots`` slots for teams of up to 64 robots (dense over the team)."""
+        if state.shape[1] > CELL_LIST_THRESHOLD:
+            return None
+        return disk_neighbourhoods_in_slots(state[..., :2], self.communication_range, self.edge_weight, slots)
 
     def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """Olfati-Saber's law (class docstring), summed over the non-self disk edges.

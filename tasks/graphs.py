@@ -16,8 +16,8 @@ import torch
 from torch import Tensor
 
 __all__ = [
-    "CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_neighbourhoods", "disk_pairs", "neighbour_edges",
-    "padded_neighbourhoods", "ring_graph", "ring_pairs", "squared_norm", "upper_pairs",
+    "CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_neighbourhoods", "disk_neighbourhoods_in_slots", "disk_pairs",
+    "neighbour_edges", "padded_neighbourhoods", "ring_graph", "ring_pairs", "squared_norm", "upper_pairs",
 ]  # fmt: skip
 
 
@@ -346,20 +346,60 @@ def disk_neighbourhoods(
     batch, robots, _ = positions.shape
     if robots > CELL_LIST_THRESHOLD:
         return padded_neighbourhoods(disk_graph(positions, radius, weight))
+    squared, key = _disk_keys(positions, radius)
+    slots = int((key < robots).sum(-1).max()) if batch * robots else 1
+    return _slots_from_keys(squared, key, slots, weight)
+
+
+def disk_neighbourhoods_in_slots(
+    positions: Tensor, radius: float, weight: Callable[[Tensor], Tensor], slots: int
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`disk_neighbourhoods` of a team of up to :data:`CELL_LIST_THRESHOLD` robots in
+    exactly ``slots`` slots, and the slots they need (the largest ``|S_i|``).
+
+    Where ``slots`` is at least that, the first ``|S_i|`` slots of every ego are those of
+    :func:`disk_neighbourhoods` (members and mask bit for bit; weights to one rounding, as
+    ``weight`` runs vectorised over another width) and the rest padding (mask False, weight 0, member
+    the ego); where it is less, the neighbours of highest index are cut off, and ``needed``
+    says so. Every shape is fixed by ``slots``, so ``torch.compile`` traces it into one graph.
+
+    Shapes:
+        positions: ``[B, n, 2]`` → member, mask, weight ``[B·n, slots]``; needed ``[]`` (long)
+    """
+    batch, robots, _ = positions.shape
+    if robots > CELL_LIST_THRESHOLD:
+        raise ValueError(f"disk_neighbourhoods_in_slots is dense over the team: at most {CELL_LIST_THRESHOLD} robots, not {robots}")
+    squared, key = _disk_keys(positions, radius)
+    needed = (key < robots).sum(-1).amax() if batch * robots else torch.ones((), dtype=torch.long)
+    if slots > robots:  # more slots than robots: padding keys beyond the team
+        key = torch.nn.functional.pad(key, (0, slots - robots), value=robots)
+    return (*_slots_from_keys(squared, key, slots, weight), needed)
+
+
+def _disk_keys(positions: Tensor, radius: float) -> tuple[Tensor, Tensor]:
+    """Squared distances ``[B, i, j]`` and each pair's sort key: ``-1`` for the ego itself,
+    ``j`` for a neighbour, ``n`` (padding) for a robot out of range."""
+    robots = positions.shape[1]
     x, y = positions[..., 0], positions[..., 1]
     # p_j − p_i has the sign of p_high − p_low flipped for j < i: the squares are the same floats
     squared = squared_norm(x.unsqueeze(1) - x.unsqueeze(2), y.unsqueeze(1) - y.unsqueeze(2))  # [B, i, j]
     local = torch.arange(robots, device=positions.device)
-    ego = local.view(1, robots, 1)
-    itself = local == ego
+    itself = local == local.view(1, robots, 1)
     # every robot is its own first member, even one whose position is NaN (as in the edge list)
-    key = torch.where(itself, -1, torch.where(squared < radius * radius, local, robots))
-    slots = int((key < robots).sum(-1).max()) if batch * robots else 1
-    key = key.sort(dim=-1).values[..., :slots]  # self (-1), the neighbours, then padding (n)
+    return squared, torch.where(itself, -1, torch.where(squared < radius * radius, local, robots))
+
+
+def _slots_from_keys(
+    squared: Tensor, key: Tensor, slots: int, weight: Callable[[Tensor], Tensor]
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The first ``slots`` keys of every ego in order: self (-1), the neighbours, then padding."""
+    batch, robots = squared.shape[0], squared.shape[1]
+    ego = torch.arange(robots, device=squared.device).view(1, robots, 1)
+    key = key.sort(dim=-1).values[..., :slots]
     mask = key < robots
     neighbour = torch.where(mask & (key >= 0), key, ego)
     zero = torch.zeros((), dtype=squared.dtype, device=squared.device)
     distance = torch.where(key < 0, zero, torch.sqrt(squared.gather(-1, neighbour)))  # self: 0
     padded_weight = torch.where(mask, weight(distance), zero)
-    member = neighbour + (torch.arange(batch, device=positions.device) * robots).view(batch, 1, 1)
+    member = neighbour + (torch.arange(batch, device=squared.device) * robots).view(batch, 1, 1)
     return member.reshape(-1, slots), mask.reshape(-1, slots), padded_weight.reshape(-1, slots)

@@ -343,6 +343,48 @@ def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, t
         assert len(rows) == 2 * len(compiled_rows)  # eager beside every compiled row
 
 
+@pytest.mark.parametrize("robots", [6, 66])
+def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field: None, robots: int) -> None:
+    """A compiled time-varying rollout builds its disk neighbourhoods inside the compiled call
+    (teams of up to 64) in the slots the previous step needed, evaluating again wider where a
+    neighbourhood outgrew them — here at once: a crowded start where every robot hears every
+    other, against the two slots of the first call — and matches eager; 66 robots keep the
+    eagerly built neighbourhoods."""
+    torch.manual_seed(0)
+    options = dict(robots=robots, backbone_options={"hidden_features": ()})
+    eager = create_policy("self_attention", "time_varying_swapping", **options).double()
+    fast = create_policy("self_attention", "time_varying_swapping", compile=True, **options).double()
+    fast.load_state_dict(eager.state_dict())
+    state, goal = eager.task.sample_initial(2, torch.Generator().manual_seed(1))
+    state, goal = state.double(), goal.double()
+    state[0, :, :2] = 0.2 * torch.rand(robots, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    calls: list[int] = []
+    field_of = compiled.slotted_field(fast, "robots")
+
+    def counted(state, goal, slots):
+        calls.append(slots)
+        return field_of(state, goal, slots)
+
+    compiled.compiled_state(fast).fields["slotted/robots"] = counted
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", compiled.CompileFallbackWarning)
+        with torch.no_grad():
+            trajectory = fast.rollout(state, goal, 12)
+        loss, gradients = _loss_and_gradients(fast, state, goal, 3)
+    with torch.no_grad():
+        torch.testing.assert_close(trajectory, eager.rollout(state, goal, 12), rtol=1e-9, atol=1e-12)
+    eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal, 3)
+    torch.testing.assert_close(loss, eager_loss, rtol=1e-9, atol=0)
+    for gradient, reference in zip(gradients, eager_gradients):
+        torch.testing.assert_close(gradient, reference, rtol=1e-8, atol=1e-12)
+    if robots > 64:
+        assert calls == []
+        return
+    crowded = compiled.bucket_width(robots)
+    assert calls[:2] == [2, crowded]  # the first call fell short, the second was wide enough
+    assert max(calls) == crowded and len(calls) > 12
+
+
 def test_windows_off_runs_one_compiled_call_per_step(uncompiled_field: None, tmp_path) -> None:
     """``CompiledState.windows = False`` (the bench's ``--per-step-too``) keeps short rollouts on
     the per-step path: the field is checked, no window; the bench reports both side by side."""

@@ -16,7 +16,15 @@ from lemurs.registry import UnknownNameError
 from lemurs.tasks import Task, create_task, list_tasks
 from lemurs.tasks import distances, graphs
 from lemurs.tasks.base import robot_dynamics
-from lemurs.tasks.graphs import Graph, disk_graph, disk_neighbourhoods, disk_pairs, padded_neighbourhoods, ring_graph
+from lemurs.tasks.graphs import (
+    Graph,
+    disk_graph,
+    disk_neighbourhoods,
+    disk_neighbourhoods_in_slots,
+    disk_pairs,
+    padded_neighbourhoods,
+    ring_graph,
+)
 from lemurs.tasks.distances import demonstration_metrics, min_inter_robot_distance
 
 TASKS = list_tasks()  # a task registered later is picked up by every task-parametrised test
@@ -338,6 +346,62 @@ def test_neighbourhoods_are_the_padded_graph(name, robots):
         reference = padded_neighbourhoods(task.graph(case))
         for mine, expected in zip(ours, reference):
             assert mine.dtype == expected.dtype and torch.equal(mine, expected)
+
+
+def test_disk_neighbourhoods_in_slots_hand_example():
+    """The hand example above in 3, 5 (more slots than robots) and 1 slot: the same first slots,
+    then padding (member the ego, mask False, weight 0); ``needed`` is 2 however many slots."""
+    positions = torch.tensor([[[0.0, 0.0], [1.0, 0.0], [3.0, 0.0]]])
+    member, mask, weight, needed = disk_neighbourhoods_in_slots(positions, 1.5, lambda d: d + 10, 3)
+    assert member.tolist() == [[0, 1, 0], [1, 0, 1], [2, 2, 2]]
+    assert mask.tolist() == [[True, True, False], [True, True, False], [True, False, False]]
+    assert weight.tolist() == [[10.0, 11.0, 0.0], [10.0, 11.0, 0.0], [10.0, 0.0, 0.0]]
+    assert int(needed) == 2
+    member, mask, weight, needed = disk_neighbourhoods_in_slots(positions, 1.5, lambda d: d + 10, 5)
+    assert member.tolist() == [[0, 1, 0, 0, 0], [1, 0, 1, 1, 1], [2, 2, 2, 2, 2]]
+    assert mask.sum().item() == 5 and weight[:, 2:].abs().sum().item() == 0 and int(needed) == 2
+    member, mask, weight, needed = disk_neighbourhoods_in_slots(positions, 1.5, lambda d: d + 10, 1)
+    assert member.tolist() == [[0], [1], [2]] and mask.all() and int(needed) == 2
+    with pytest.raises(ValueError, match="at most 64 robots"):
+        disk_neighbourhoods_in_slots(torch.zeros(1, 65, 2), 1.5, lambda d: d, 4)
+
+
+def test_neighbourhoods_in_slots_are_the_padded_neighbourhoods():
+    """Every registered task and team size whose ``neighbourhoods_in_slots`` is not ``None``:
+    in as many slots as needed, or more, the first slots are ``task.neighbourhoods`` (members and
+    mask bit for bit, weights to one rounding) and the rest padding; in fewer, ``needed`` still says how many (sampled starts, a crowded
+    team where every robot hears every other, coincident robots, a NaN robot)."""
+    supported = []
+    for name in TASKS:
+        for robots in (4, 12, 64, 66):
+            task = create_task(name, robots=robots)
+            state, _ = task.sample_initial(3, torch.Generator().manual_seed(robots))
+            crowded = state.clone()
+            crowded[..., :2] = torch.rand(3, robots, 2, generator=torch.Generator().manual_seed(2)) * 0.01
+            crowded[0, 1, :2] = crowded[0, 0, :2]
+            crowded[2, 3, :2] = float("nan")
+            if task.neighbourhoods_in_slots(state, 2) is None:
+                continue
+            supported.append((name, robots))
+            for case in (state, crowded):
+                reference = task.neighbourhoods(case)
+                width = reference[0].shape[1]
+                for slots in (width, width + 3, max(1, width - 1)):
+                    *ours, needed = task.neighbourhoods_in_slots(case, slots)
+                    assert int(needed) == width
+                    kept = min(width, slots)
+                    for mine, expected in zip(ours, reference):
+                        assert mine.shape == (expected.shape[0], slots) and mine.dtype == expected.dtype
+                    member, mask, weight = ours
+                    assert torch.equal(member[:, :kept], reference[0][:, :kept])
+                    assert torch.equal(mask[:, :kept], reference[1][:, :kept])
+                    # the weight function runs vectorised over another width: equal to one rounding
+                    torch.testing.assert_close(weight[:, :kept], reference[2][:, :kept], rtol=2e-7, atol=0)
+                    ego = torch.arange(member.shape[0]).unsqueeze(1)
+                    assert not mask[:, kept:].any() and not weight[:, kept:].any()
+                    assert torch.equal(member[:, kept:], ego.expand(-1, slots - kept))
+    assert supported, "no registered task builds its neighbourhoods in given slots"
+    assert all(robots <= graphs.CELL_LIST_THRESHOLD for _, robots in supported)
 
 
 @pytest.mark.parametrize("name", TIME_VARYING)
