@@ -19,11 +19,13 @@ from lemurs import compiled
 from lemurs.backbones import list_backbones
 from lemurs.backbones.base import TokenSet
 from lemurs.head import STRUCTURES, create_policy
+from lemurs.tasks import create_task, list_tasks
 from lemurs.vector_field import ClosedLoop
 
 ROBOTS = 4
 BATCH = 3
 WINDOW_STEPS = 3
+TIME_VARYING = [name for name in list_tasks() if create_task(name).time_varying]  # picked up from the registry
 
 
 def _pair(backbone: str, structure: str = "matched", task: str = "fixed_swapping", **options):
@@ -344,7 +346,8 @@ def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, t
 
 
 @pytest.mark.parametrize("robots", [6, 66])
-def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field: None, robots: int) -> None:
+@pytest.mark.parametrize("task", TIME_VARYING)
+def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field: None, task: str, robots: int) -> None:
     """A compiled time-varying rollout builds its disk neighbourhoods inside the compiled call
     (teams of up to 64) in the slots the previous step needed, evaluating again wider where a
     neighbourhood outgrew them — here at once: a crowded start where every robot hears every
@@ -352,12 +355,12 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     eagerly built neighbourhoods."""
     torch.manual_seed(0)
     options = dict(robots=robots, backbone_options={"hidden_features": ()})
-    eager = create_policy("self_attention", "time_varying_swapping", **options).double()
-    fast = create_policy("self_attention", "time_varying_swapping", compile=True, **options).double()
+    eager = create_policy("self_attention", task, **options).double()
+    fast = create_policy("self_attention", task, compile=True, **options).double()
     fast.load_state_dict(eager.state_dict())
     state, goal = eager.task.sample_initial(2, torch.Generator().manual_seed(1))
     state, goal = state.double(), goal.double()
-    state[0, :, :2] = 0.2 * torch.rand(robots, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
+    state[0, :, :2] = 0.01 * torch.rand(robots, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64)
     calls: list[int] = []
     field_of = compiled.slotted_field(fast, "robots")
 
