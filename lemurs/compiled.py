@@ -5,16 +5,17 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 ``∇H = ∂(Σ_i H^(i))/∂x`` comes from :func:`torch.func.grad` (``torch.compile`` refuses
 ``autograd.grad(create_graph=True)``); the rest is the head's own code
 (:meth:`~lemurs.head.PortHamiltonianPolicy.tokens_of_members`, ``hamiltonian``, the R and J
-operators), traced whole (``fullgraph=True``). A time-varying graph whose task builds its
-neighbourhoods in a given number of slots (``Task.neighbourhoods_in_slots``: the disk graphs of
-up to 64 robots) is built inside the compiled function, in as many slots as the previous
-evaluation needed (rounded up to even, :func:`bucket_width`), and again wider where that fell
-short (:func:`slotted_field`); other time-varying graphs are rebuilt eagerly at every evaluation
-(as in eager) and their padded neighbourhoods, bucketed the same way (:func:`bucketed_slots`),
+operators), traced whole (``fullgraph=True``). Without gradients (evaluation, closed-loop
+validation), a time-varying graph whose task builds its neighbourhoods in a given number of
+slots (``Task.neighbourhoods_in_slots``: the disk graphs of up to 64 robots) is built inside the
+compiled function, in as many slots as the previous evaluation needed (rounded up to even,
+:func:`bucket_width`), and again wider where that fell short (:func:`slotted_field`); other
+time-varying graphs, and all of them in training, are rebuilt eagerly at every evaluation (as
+in eager) and their padded neighbourhoods, bucketed the same way (:func:`bucketed_slots`),
 handed to the compiled function. Graphs are static, one per batch size, team size and slot
-bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process. A
-short Euler rollout on a fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps)
-is compiled whole instead, one call for the window (:func:`euler_window`).
+bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process. A short Euler rollout on a
+fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps) is compiled whole
+instead, one call for the window (:func:`euler_window`).
 
 Each policy checks the compiled path once per grad mode, on its first rollout (or on the first
 training batch, :func:`check_training_loss`): the loss — or the rollout — and the parameter
@@ -287,9 +288,9 @@ class CompiledClosedLoop(nn.Module):
     """``f(t, x)`` for torchdiffeq: the compiled field on the graph of the current positions
     (a module, for the adjoint).
 
-    Where the task builds its time-varying neighbourhoods in given slots, they are built inside
-    the compiled call (:func:`slotted_field`) in the slots the previous call needed; else
-    eagerly, then handed to :func:`compiled_field`."""
+    Without gradients, where the task builds its time-varying neighbourhoods in given slots,
+    they are built inside the compiled call (:func:`slotted_field`) in the slots the previous
+    call needed; else eagerly, then handed to :func:`compiled_field`."""
 
     def __init__(self, policy: Any, goal: Tensor, dynamics: str) -> None:
         super().__init__()
@@ -305,7 +306,9 @@ class CompiledClosedLoop(nn.Module):
             state = state.detach().requires_grad_(True)
         if self.slots is None:
             task = self.policy.task_for(state.shape[1])
-            slotted = task.time_varying and self.policy.hops == 1
+            # without gradients only: training steps measured 7 % slower with the neighbourhoods
+            # inside the graph (n = 4, batch 100), no-grad 64-robot rollouts 1.3x faster
+            slotted = task.time_varying and self.policy.hops == 1 and not torch.is_grad_enabled()
             self.slots = bucket_width(1) if slotted and task.neighbourhoods_in_slots(state.detach(), 1) is not None else 0
         if self.slots:
             field = slotted_field(self.policy, self.dynamics)

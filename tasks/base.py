@@ -247,7 +247,7 @@ class Task:
         """:meth:`neighbourhoods` in exactly ``slots`` slots (the rest padding) and the slots
         they need, in operations whose shapes ``slots`` fixes, or ``None`` where this task (at
         this team size) builds them eagerly only (the default). A compiled time-varying rollout
-        builds them inside its graph, and again wider where ``slots`` fell short
+        without gradients builds them inside its graph, and again wider where ``slots`` fell short
         (:mod:`lemurs.compiled`). Disk-graph tasks: teams of up to 64 robots
         (:func:`~lemurs.tasks.graphs.disk_neighbourhoods_in_slots`).
 

@@ -348,11 +348,11 @@ def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, t
 @pytest.mark.parametrize("robots", [6, 66])
 @pytest.mark.parametrize("task", TIME_VARYING)
 def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field: None, task: str, robots: int) -> None:
-    """A compiled time-varying rollout builds its disk neighbourhoods inside the compiled call
-    (teams of up to 64) in the slots the previous step needed, evaluating again wider where a
-    neighbourhood outgrew them — here at once: a crowded start where every robot hears every
-    other, against the two slots of the first call — and matches eager; 66 robots keep the
-    eagerly built neighbourhoods."""
+    """A compiled no-grad time-varying rollout builds its disk neighbourhoods inside the compiled
+    call (teams of up to 64) in the slots the previous step needed, evaluating again wider where
+    a neighbourhood outgrew them — here at once: a crowded start where every robot hears every
+    other, against the two slots of the first call — and matches eager; 66 robots, and training
+    rollouts (with gradients), keep the eagerly built neighbourhoods, and match eager too."""
     torch.manual_seed(0)
     options = dict(robots=robots, backbone_options={"hidden_features": ()})
     eager = create_policy("self_attention", task, **options).double()
@@ -373,7 +373,9 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
         with torch.no_grad():
             trajectory = fast.rollout(state, goal, 12)
+        without_grad = list(calls)
         loss, gradients = _loss_and_gradients(fast, state, goal, 3)
+    assert calls == without_grad  # training steps keep the eagerly built neighbourhoods
     with torch.no_grad():
         torch.testing.assert_close(trajectory, eager.rollout(state, goal, 12), rtol=1e-9, atol=1e-12)
     eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal, 3)
