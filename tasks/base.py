@@ -4,7 +4,8 @@ Contents:
 
 * Robot dynamics and its port-Hamiltonian description (spec §1): :func:`robot_dynamics`,
   :func:`robot_hamiltonian` and the per-robot matrices ``J_s``, ``R_s``, ``F_s``.
-* :class:`Task` — the interface every task implements. The communication graphs it builds
+* :class:`Task` — the interface every task implements; :class:`DiskGraphTask` — what the tasks
+  over a disk graph share (its graph and neighbourhoods). The communication graphs it builds
   (:class:`~lemurs.tasks.graphs.Graph`, ring and disk graphs) are in :mod:`lemurs.tasks.graphs`;
   what the two swapping tasks share in :mod:`lemurs.tasks.swapping`.
 * Distances between robots over trajectories and the metrics of demonstrations live in
@@ -22,7 +23,14 @@ from typing import Any, Callable, ClassVar
 import torch
 from torch import Tensor
 
-from .graphs import Graph, padded_neighbourhoods
+from .graphs import (
+    CELL_LIST_THRESHOLD,
+    Graph,
+    disk_graph,
+    disk_neighbourhoods,
+    disk_neighbourhoods_in_slots,
+    padded_neighbourhoods,
+)
 
 __all__ = [
     "CONTROL_DIM",
@@ -311,3 +319,32 @@ class Task:
             current = current + self.step * robot_dynamics(current, controller(current, goal))
             trajectory[index + 1] = current
         return trajectory
+
+
+class DiskGraphTask(Task):
+    """A task whose graph is the disk graph of :attr:`communication_range` weighted by
+    :meth:`~Task.edge_weight` (time-varying swapping, flocking): ``S_i = {j : ‖p_i − p_j‖ < range}``.
+
+    Subclasses set ``communication_range`` and ``edge_weight``; this gives :meth:`graph` and the
+    padded neighbourhoods, straight from the distances for teams of up to 64 robots (also in
+    given slots, for compiled rollouts).
+    """
+
+    time_varying = True
+
+    def graph(self, state: Tensor) -> Graph:
+        """The disk graph of the current positions, weighted by :meth:`~Task.edge_weight`."""
+        self._check_state(state)
+        return disk_graph(state[..., :2], self.communication_range, self.edge_weight)
+
+    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """The disk neighbourhoods of :meth:`graph`, padded (:func:`~lemurs.tasks.graphs.disk_neighbourhoods`)."""
+        self._check_state(state)
+        return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
+
+    def neighbourhoods_in_slots(self, state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
+        """:meth:`neighbourhoods` in ``slots`` slots for teams of up to 64 robots (dense over the
+        team; :func:`~lemurs.tasks.graphs.disk_neighbourhoods_in_slots`), else ``None``."""
+        if state.shape[1] > CELL_LIST_THRESHOLD:
+            return None
+        return disk_neighbourhoods_in_slots(state[..., :2], self.communication_range, self.edge_weight, slots)

@@ -8,20 +8,13 @@ from typing import Any, ClassVar
 import torch
 from torch import Tensor
 
-from .base import Task, check_positive_int, sigma_norm_of_distance
-from .graphs import (
-    CELL_LIST_THRESHOLD,
-    Graph,
-    disk_graph,
-    disk_neighbourhoods,
-    disk_neighbourhoods_in_slots,
-    disk_pairs,
-)
+from .base import DiskGraphTask, check_positive_int, sigma_norm_of_distance
+from .graphs import disk_pairs
 from .registry import register_task
 
 
 @register_task("flocking")
-class FlockingTask(Task):
+class FlockingTask(DiskGraphTask):
     """Olfati-Saber flocking with a navigational term towards the origin (spec §2.3, §2.4).
 
     With ε = 0.1, the σ-norm ‖z‖_σ = (sqrt(1 + ε‖z‖²) − 1)/ε, d = 1, r = 1.2,
@@ -145,22 +138,6 @@ class FlockingTask(Task):
         state = torch.zeros(batch, self.num_robots, 4)
         state[..., :2] = self.evaluation_start_std * torch.randn(batch, self.num_robots, 2, generator=generator)
         return state, torch.zeros(batch, self.num_robots, 4)
-
-    def graph(self, state: Tensor) -> Graph:
-        """Disk graph of range r = 1.2 with the bump weights a_ij (self loops weight 1)."""
-        self._check_state(state)
-        return disk_graph(state[..., :2], self.communication_range, self.edge_weight)
-
-    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The disk neighbourhoods of :meth:`graph`, padded (:func:`~lemurs.tasks.graphs.disk_neighbourhoods`)."""
-        self._check_state(state)
-        return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
-
-    def neighbourhoods_in_slots(self, state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
-        """:meth:`neighbourhoods` in ``slots`` slots for teams of up to 64 robots (dense over the team)."""
-        if state.shape[1] > CELL_LIST_THRESHOLD:
-            return None
-        return disk_neighbourhoods_in_slots(state[..., :2], self.communication_range, self.edge_weight, slots)
 
     def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """Olfati-Saber's law (class docstring), summed over the non-self disk edges.

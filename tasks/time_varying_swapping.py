@@ -7,20 +7,14 @@ from typing import ClassVar
 import torch
 from torch import Tensor
 
-from .graphs import (
-    CELL_LIST_THRESHOLD,
-    Graph,
-    disk_graph,
-    disk_neighbourhoods,
-    disk_neighbourhoods_in_slots,
-    disk_pairs,
-)
+from .base import DiskGraphTask
+from .graphs import disk_pairs
 from .registry import register_task
 from .swapping import SwappingTask
 
 
 @register_task("time_varying_swapping")
-class TimeVaryingSwappingTask(SwappingTask):
+class TimeVaryingSwappingTask(DiskGraphTask, SwappingTask):
     """Swapping with a time-varying communication graph (spec §2.2).
 
     Starts, goals and the expert variants as :class:`~lemurs.tasks.swapping.SwappingTask`,
@@ -48,22 +42,6 @@ class TimeVaryingSwappingTask(SwappingTask):
     def edge_weight(self, distance: Tensor) -> Tensor:
         """A_ij = sigmoid(λ (d − l/2)) for a distance d < l (``[E] → [E]``)."""
         return torch.sigmoid(self.weight_slope * (distance - self.communication_range / 2.0))
-
-    def graph(self, state: Tensor) -> Graph:
-        """Disk graph of range l = 2.4 m with sigmoid weights (see the class docstring)."""
-        self._check_state(state)
-        return disk_graph(state[..., :2], self.communication_range, self.edge_weight)
-
-    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-        """The disk neighbourhoods of :meth:`graph`, padded (:func:`~lemurs.tasks.graphs.disk_neighbourhoods`)."""
-        self._check_state(state)
-        return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
-
-    def neighbourhoods_in_slots(self, state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
-        """:meth:`neighbourhoods` in ``slots`` slots for teams of up to 64 robots (dense over the team)."""
-        if state.shape[1] > CELL_LIST_THRESHOLD:
-            return None
-        return disk_neighbourhoods_in_slots(state[..., :2], self.communication_range, self.edge_weight, slots)
 
     def _neighbour_pairs(self, state: Tensor) -> tuple[Tensor, Tensor]:
         first, second, _ = disk_pairs(
