@@ -359,16 +359,19 @@ def disk_neighbourhoods_in_slots(
 
     Where ``slots`` is at least that, the first ``|S_i|`` slots of every ego are those of
     :func:`disk_neighbourhoods` (members and mask bit for bit; weights to one rounding, as
-    ``weight`` runs vectorised over another width) and the rest padding (mask False, weight 0, member
-    the ego); where it is less, the neighbours of highest index are cut off, and ``needed``
-    says so. Every shape is fixed by ``slots``, so ``torch.compile`` traces it into one graph.
+    ``weight`` runs vectorised over another width) and the rest padding (mask False, weight 0,
+    member the ego); where it is less, the neighbours of highest index are cut off, and
+    ``needed`` says so. Every shape is fixed by ``slots``, so ``torch.compile`` traces it into
+    one graph.
 
     Shapes:
         positions: ``[B, n, 2]`` → member, mask, weight ``[B·n, slots]``; needed ``[]`` (long)
     """
     batch, robots, _ = positions.shape
     if robots > CELL_LIST_THRESHOLD:
-        raise ValueError(f"disk_neighbourhoods_in_slots is dense over the team: at most {CELL_LIST_THRESHOLD} robots, not {robots}")
+        raise ValueError(
+            f"disk_neighbourhoods_in_slots is dense over the team: at most {CELL_LIST_THRESHOLD} robots, not {robots}"
+        )
     squared, key = _disk_keys(positions, radius)
     needed = (key < robots).sum(-1).amax() if batch * robots else torch.ones((), dtype=torch.long)
     if slots > robots:  # more slots than robots: padding keys beyond the team
