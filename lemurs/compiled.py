@@ -265,23 +265,63 @@ def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor
     )
 
 
-def slotted_field(policy: Any, dynamics: str) -> Callable[..., tuple[Tensor, Tensor]]:
-    """:func:`compile_function` of ``(state, goal, slots) → (dx/dt, needed)``: the task's
-    neighbourhoods of ``state`` in ``slots`` slots (``Task.neighbourhoods_in_slots``, detached
-    as in eager), then :func:`closed_loop_field` on them, one graph per slot count; ``needed``
-    is the slots the neighbourhoods need, so a caller whose ``slots`` fell short evaluates again
-    wider (kept in the policy's :class:`CompiledState`)."""
+def slotted_field(policy: Any, dynamics: str) -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
+    """:func:`compile_function` of ``(x, goal, Δt, slots) → (dx/dt, x + Δt·dx/dt, needed)``: the
+    task's neighbourhoods of ``x`` in ``slots`` slots (``Task.neighbourhoods_in_slots``, detached
+    as in eager), :func:`closed_loop_field` on them, and the Euler step; ``needed`` is the slots
+    the neighbourhoods of ``x`` and of the stepped state need (``[2]``), so that a caller whose
+    ``slots`` fell short evaluates again wider and the next step knows its width beforehand. One
+    graph per slot count (kept in the policy's :class:`CompiledState`)."""
     fields = compiled_state(policy).fields
     key = f"slotted/{dynamics}"
     if key not in fields:
 
-        def field_of(state: Tensor, goal: Tensor, slots: int) -> tuple[Tensor, Tensor]:
+        def field_of(state: Tensor, goal: Tensor, increment: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor]:
             task = policy.task_for(state.shape[1])
             member, mask, weight, needed = task.neighbourhoods_in_slots(state.detach(), slots)
-            return closed_loop_field(policy, dynamics, state, goal, member, mask, weight.to(state.dtype)), needed
+            flow = closed_loop_field(policy, dynamics, state, goal, member, mask, weight.to(state.dtype))
+            following = state + increment * flow
+            # only the count is used: the rest of these neighbourhoods is dead code to Inductor
+            needed_after = task.neighbourhoods_in_slots(following.detach(), 1)[3]
+            return flow, following, torch.stack([needed, needed_after])
 
         fields[key] = compile_function(field_of)
     return fields[key]
+
+
+def builds_slots_inside(policy: Any, state: Tensor) -> bool:
+    """Whether a rollout from ``state`` builds its neighbourhoods inside the compiled call: no
+    gradients, a time-varying graph of one hop whose task builds it in given slots (disk graphs
+    of up to 64 robots). Training steps measured 7 % slower with them inside the graph (n = 4,
+    batch 100), no-grad 64-robot rollouts 1.3x faster."""
+    task = policy.task_for(state.shape[1])
+    if torch.is_grad_enabled() or not task.time_varying or policy.hops != 1:
+        return False
+    return task.neighbourhoods_in_slots(state.detach(), 1) is not None
+
+
+def slotted_euler(policy: Any, dynamics: str, start: Tensor, goal: Tensor, times: Tensor) -> Tensor:
+    """Euler on the grid ``times`` (as :func:`~lemurs.vector_field.euler_rollout`) with one
+    :func:`slotted_field` call a step, each in the slots its state needs (the previous call
+    counted them; again wider if rounding put one more pair in range).
+
+    Shapes:
+        start, goal: ``[B, n, 4]``; times: ``[K + 1]``; output: ``[K + 1, B, n, 4]``
+    """
+    field = slotted_field(policy, dynamics)
+    task = policy.task_for(start.shape[1])
+    slots = bucket_width(int(task.neighbourhoods_in_slots(start.detach(), 1)[3]))
+    states = [start]
+    for increment in (times[1:] - times[:-1]).unbind():
+        _, following, needed = field(states[-1], goal, increment, slots)
+        now, after = needed.tolist()
+        if now > slots:
+            slots = bucket_width(now)
+            _, following, needed = field(states[-1], goal, increment, slots)
+            after = int(needed[1])
+        states.append(following)
+        slots = bucket_width(after)
+    return torch.stack(states)
 
 
 class CompiledClosedLoop(nn.Module):
@@ -305,17 +345,14 @@ class CompiledClosedLoop(nn.Module):
             # the start of a training rollout: the same graph as every later step (one compile)
             state = state.detach().requires_grad_(True)
         if self.slots is None:
-            task = self.policy.task_for(state.shape[1])
-            # without gradients only: training steps measured 7 % slower with the neighbourhoods
-            # inside the graph (n = 4, batch 100), no-grad 64-robot rollouts 1.3x faster
-            slotted = task.time_varying and self.policy.hops == 1 and not torch.is_grad_enabled()
-            self.slots = bucket_width(1) if slotted and task.neighbourhoods_in_slots(state.detach(), 1) is not None else 0
+            self.slots = bucket_width(1) if builds_slots_inside(self.policy, state) else 0
         if self.slots:
             field = slotted_field(self.policy, self.dynamics)
-            flow, needed = field(state, self.goal, self.slots)
-            needed = bucket_width(int(needed))
+            no_step = state.new_zeros(())
+            flow, _, needed = field(state, self.goal, no_step, self.slots)
+            needed = bucket_width(int(needed[0]))
             if needed > self.slots:  # a neighbourhood outgrew the slots: again, wide enough
-                flow, _ = field(state, self.goal, needed)
+                flow, _, _ = field(state, self.goal, no_step, needed)
             self.slots = needed
             return flow
         member, mask, weight = self.policy.neighbourhoods(state)
@@ -461,6 +498,8 @@ def rollout(
         if not isinstance(field, CompiledClosedLoop):
             return integrate(field)
         state.exercised.add("window" if window else "field")
+        if not window and euler_times is not None and field.slots is None and builds_slots_inside(policy, start):
+            return slotted_euler(policy, dynamics, start, goal, euler_times)
         if not window:
             return integrate(field)
         member, mask, weight = policy.neighbourhoods(start)

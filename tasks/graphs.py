@@ -336,9 +336,9 @@ def disk_neighbourhoods(
     (self first, then the neighbours in increasing index), the same tensors bit for bit.
 
     Teams of up to :data:`CELL_LIST_THRESHOLD` robots (where :func:`disk_pairs` tests every pair
-    anyway) are padded straight from the ``[B, n, n]`` distances with one sort per ego, without
-    the edge list's sorts and scatters (half the time a step at 64 robots); larger teams go
-    through the edge list (cost ∝ edges).
+    anyway) are padded straight from the ``[B, n, n]`` distances with one partial sort (top-k)
+    per ego, without the edge list's sorts and scatters (half the time a step at 64 robots);
+    larger teams go through the edge list (cost ∝ edges).
 
     Shapes:
         positions: ``[B, n, 2]`` → member ``[B·n, S]`` (long), mask ``[B·n, S]`` (bool), weight ``[B·n, S]``
@@ -398,7 +398,8 @@ def _slots_from_keys(
     """The first ``slots`` keys of every ego in order: self (-1), the neighbours, then padding."""
     batch, robots = squared.shape[0], squared.shape[1]
     ego = torch.arange(robots, device=squared.device).view(1, robots, 1)
-    key = key.sort(dim=-1).values[..., :slots]
+    # the `slots` smallest keys in increasing order (topk: 4x faster than a full sort at 64)
+    key = key.topk(slots, dim=-1, largest=False).values
     mask = key < robots
     neighbour = torch.where(mask & (key >= 0), key, ego)
     zero = torch.zeros((), dtype=squared.dtype, device=squared.device)

@@ -9,6 +9,7 @@ backbone, at no compile cost.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import pytest
@@ -349,10 +350,11 @@ def test_bench_suites_report_compiled_rows(suite: str, uncompiled_field: None, t
 @pytest.mark.parametrize("task", TIME_VARYING)
 def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field: None, task: str, robots: int) -> None:
     """A compiled no-grad time-varying rollout builds its disk neighbourhoods inside the compiled
-    call (teams of up to 64) in the slots the previous step needed, evaluating again wider where
-    a neighbourhood outgrew them — here at once: a crowded start where every robot hears every
-    other, against the two slots of the first call — and matches eager; 66 robots, and training
-    rollouts (with gradients), keep the eagerly built neighbourhoods, and match eager too."""
+    call (teams of up to 64): the start-up check evaluates in two slots and again wider where a
+    neighbourhood outgrew them (a crowded start where every robot hears every other), then the
+    Euler rollout makes one call a step in the slots its state needs, and matches eager; 66
+    robots, and training rollouts (with gradients), keep the eagerly built neighbourhoods, and
+    match eager too."""
     torch.manual_seed(0)
     options = dict(robots=robots, backbone_options={"hidden_features": ()})
     eager = create_policy("self_attention", task, **options).double()
@@ -364,9 +366,9 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     calls: list[int] = []
     field_of = compiled.slotted_field(fast, "robots")
 
-    def counted(state, goal, slots):
+    def counted(state, goal, increment, slots):
         calls.append(slots)
-        return field_of(state, goal, slots)
+        return field_of(state, goal, increment, slots)
 
     compiled.compiled_state(fast).fields["slotted/robots"] = counted
     with warnings.catch_warnings():
@@ -386,8 +388,20 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
         assert calls == []
         return
     crowded = compiled.bucket_width(robots)
-    assert calls[:2] == [2, crowded]  # the first call fell short, the second was wide enough
-    assert max(calls) == crowded and len(calls) > 12
+    assert calls[:2] == [2, crowded]  # the check's first call fell short, the second was wide enough
+    # then one call a step, each in the (even) slots its own state needs, counted by the previous call
+    needed = [int(fast.neighbourhoods(x)[1].sum(-1).max()) for x in trajectory[:-1]]
+    assert calls[2:] == [compiled.bucket_width(width) for width in needed]
+    assert needed[0] == robots
+    # a ring closing in at 4 ranges a second: the neighbourhoods grow, each step in its own slots
+    calls.clear()
+    angle = torch.arange(robots, dtype=torch.float64) * (2 * math.pi / robots)
+    unit, reach = torch.stack([angle.cos(), angle.sin()], -1), fast.task.communication_range
+    ring = torch.cat([2 * reach * unit, -4 * reach * unit], -1).unsqueeze(0)
+    with torch.no_grad():
+        closing = fast.rollout(ring, goal[:1], 12)
+    widths = [int(fast.neighbourhoods(x)[1].sum(-1).max()) for x in closing[:-1]]
+    assert calls == [compiled.bucket_width(width) for width in widths] and widths[0] == 1 and widths[-1] == robots
 
 
 def test_windows_off_runs_one_compiled_call_per_step(uncompiled_field: None, tmp_path) -> None:
