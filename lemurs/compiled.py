@@ -8,12 +8,13 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 operators), traced whole (``fullgraph=True``). Without gradients (evaluation, closed-loop
 validation), a time-varying graph whose task builds its neighbourhoods in a given number of
 slots (``Task.neighbourhoods_in_slots``: the disk graphs of up to 64 robots) is built inside the
-compiled function, in as many slots as the previous evaluation needed (rounded up to even,
-:func:`bucket_width`), and again wider where that fell short (:func:`slotted_field`); other
-time-varying graphs, and all of them in training, are rebuilt eagerly at every evaluation (as
-in eager) and their padded neighbourhoods, bucketed the same way (:func:`bucketed_slots`),
-handed to the compiled function. Graphs are static, one per batch size, team size and slot
-bucket (:data:`DYNAMIC_SHAPES`), each compiled once per process. A short Euler rollout on a
+compiled function (:func:`slotted_field`), in as many slots as its largest neighbourhood
+(:func:`slot_width`); an Euler rollout makes one such call a step, which also takes the step
+and counts the slots of the next (:func:`slotted_euler`). Other time-varying graphs, and all of
+them in training, are rebuilt eagerly at every evaluation (as in eager) and their padded
+neighbourhoods, rounded up to an even width (:func:`bucketed_slots`), handed to the compiled
+function. Graphs are static, one per batch size, team size and slot count
+(:data:`DYNAMIC_SHAPES`), each compiled once per process. A short Euler rollout on a
 fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps) is compiled whole
 instead, one call for the window (:func:`euler_window`).
 
@@ -247,6 +248,14 @@ def bucket_width(slots: int) -> int:
     return max(2, slots + slots % 2)
 
 
+def slot_width(needed: int) -> int:
+    """The slots of a no-grad call that builds its neighbourhoods inside (:func:`slotted_field`):
+    the largest neighbourhood itself, at least 2 (one slot measured slower than two). Unlike
+    :func:`bucket_width`, odd widths get graphs of their own: no-grad graphs cold-compile in
+    about 30 s, and the padding slot they save measured 9 % of a 64-robot step."""
+    return max(2, needed)
+
+
 def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     """Neighbourhoods padded to :func:`bucket_width` slots.
 
@@ -310,17 +319,17 @@ def slotted_euler(policy: Any, dynamics: str, start: Tensor, goal: Tensor, times
     """
     field = slotted_field(policy, dynamics)
     task = policy.task_for(start.shape[1])
-    slots = bucket_width(int(task.neighbourhoods_in_slots(start.detach(), 1)[3]))
+    slots = slot_width(int(task.neighbourhoods_in_slots(start.detach(), 1)[3]))
     states = [start]
     for increment in (times[1:] - times[:-1]).unbind():
         _, following, needed = field(states[-1], goal, increment, slots)
         now, after = needed.tolist()
         if now > slots:
-            slots = bucket_width(now)
+            slots = slot_width(now)
             _, following, needed = field(states[-1], goal, increment, slots)
             after = int(needed[1])
         states.append(following)
-        slots = bucket_width(after)
+        slots = slot_width(after)
     return torch.stack(states)
 
 
@@ -345,12 +354,12 @@ class CompiledClosedLoop(nn.Module):
             # the start of a training rollout: the same graph as every later step (one compile)
             state = state.detach().requires_grad_(True)
         if self.slots is None:
-            self.slots = bucket_width(1) if builds_slots_inside(self.policy, state) else 0
+            self.slots = slot_width(1) if builds_slots_inside(self.policy, state) else 0
         if self.slots:
             field = slotted_field(self.policy, self.dynamics)
             no_step = state.new_zeros(())
             flow, _, needed = field(state, self.goal, no_step, self.slots)
-            needed = bucket_width(int(needed[0]))
+            needed = slot_width(int(needed[0]))
             if needed > self.slots:  # a neighbourhood outgrew the slots: again, wide enough
                 flow, _, _ = field(state, self.goal, no_step, needed)
             self.slots = needed

@@ -387,11 +387,11 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     if robots > 64:
         assert calls == []
         return
-    crowded = compiled.bucket_width(robots)
+    crowded = compiled.slot_width(robots)
     assert calls[:2] == [2, crowded]  # the check's first call fell short, the second was wide enough
-    # then one call a step, each in the (even) slots its own state needs, counted by the previous call
+    # then one call a step, in the slots its own state needs (at least 2), counted by the previous call
     needed = [int(fast.neighbourhoods(x)[1].sum(-1).max()) for x in trajectory[:-1]]
-    assert calls[2:] == [compiled.bucket_width(width) for width in needed]
+    assert calls[2:] == [max(2, width) for width in needed]
     assert needed[0] == robots
     # a ring closing in at 4 ranges a second: the neighbourhoods grow, each step in its own slots
     calls.clear()
@@ -401,7 +401,7 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     with torch.no_grad():
         closing = fast.rollout(ring, goal[:1], 12)
     widths = [int(fast.neighbourhoods(x)[1].sum(-1).max()) for x in closing[:-1]]
-    assert calls == [compiled.bucket_width(width) for width in widths] and widths[0] == 1 and widths[-1] == robots
+    assert calls == [max(2, width) for width in widths] and widths[0] == 1 and widths[-1] == robots
 
 
 def test_windows_off_runs_one_compiled_call_per_step(uncompiled_field: None, tmp_path) -> None:
