@@ -220,12 +220,31 @@ def test_wandb_offline_run_records_group_name_and_full_config(trained) -> None:
     assert full["data"]["trajectories"] == 4 and full["run_name"] == "fixed_swapping-self_attention-s0"
 
 
-def wandb_records(path: Path) -> list:
-    """The ``wandb_internal_pb2.Record`` protobufs of an offline ``run-*.wandb`` file.
+#: Seconds to wait for wandb's service to write a finished run's transaction log.
+WANDB_WRITE_TIMEOUT = 60.0
 
-    The file is a LevelDB-style log (7-byte file header; 32 KiB blocks of records with a
-    7-byte header: checksum, little-endian length, type full/first/middle/last).
+
+def wandb_records(path: Path) -> list:
+    """The ``wandb_internal_pb2.Record`` protobufs of an offline ``run-*.wandb`` file, once it
+    holds the run's ``exit`` record.
+
+    ``run.finish()`` can return before wandb's service process has written the log (seen: the
+    7-byte header alone right after ``fit`` returned, the full log a moment later), so this
+    reads again until the exit record is there, for at most :data:`WANDB_WRITE_TIMEOUT` s.
     """
+    deadline = time.monotonic() + WANDB_WRITE_TIMEOUT
+    while True:
+        records = _wandb_log_records(path)
+        if any(record.WhichOneof("record_type") == "exit" for record in records):
+            return records
+        assert time.monotonic() < deadline, f"no exit record in {path} after {WANDB_WRITE_TIMEOUT:.0f} s ({path.stat().st_size} bytes)"
+        time.sleep(0.1)
+
+
+def _wandb_log_records(path: Path) -> list:
+    """Parse the file as it is now. It is a LevelDB-style log (7-byte file header; 32 KiB
+    blocks of records with a 7-byte header: checksum, little-endian length, type
+    full/first/middle/last)."""
     from wandb.proto import wandb_internal_pb2
 
     data = path.read_bytes()
