@@ -12,8 +12,12 @@ compiled function (:func:`slotted_field`), in as many slots as its largest neigh
 (:func:`slot_width`); an Euler rollout makes one such call a step, which also takes the step
 and counts the slots of the next (:func:`slotted_euler`). Other time-varying graphs, and all of
 them in training, are rebuilt eagerly at every evaluation (as in eager) and their padded
-neighbourhoods, rounded up to an even width (:func:`bucketed_slots`), handed to the compiled
-function. Graphs are static, one per batch size, team size and slot count
+neighbourhoods handed to the compiled function: without gradients, more than 64 egos (teams
+of more than 64 robots, or k-hop neighbourhoods) to a field that runs the encoders by width
+groups of egos
+(:func:`compiled_grouped_field`, :mod:`lemurs.compiled_fields`; group sizes dynamic, one graph
+per power-of-two width), the others rounded up to an even width (:func:`bucketed_slots`).
+Graphs are otherwise static, one per batch size, team size and slot count
 (:data:`DYNAMIC_SHAPES`), each compiled once per process. A short Euler rollout on a
 fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps) is compiled whole
 instead, one call for the window (:func:`euler_window`).
@@ -43,12 +47,10 @@ from typing import Any, Callable, Iterator
 import torch
 from torch import Tensor, nn
 
-from lemurs.backbones.base import TokenSet
-from lemurs.neighbourhood import live_edge_weights
-from lemurs.vector_field import euler_rollout
+from lemurs.compiled_fields import (
+    STATE, VELOCITY, closed_loop_field, euler_window, group_inputs, group_width, grouped_field, pad_slots, uses_groups,
+)  # fmt: skip
 
-STATE = 4
-VELOCITY = 2
 #: Largest relative difference between compiled and eager losses (or rollouts) and parameter
 #: gradients that the start-up check accepts.
 RELATIVE_TOLERANCE = 1e-4
@@ -144,39 +146,6 @@ def _torch_default_cache() -> str | None:
 # ---------------------------------------------------------------------------------------
 
 
-def closed_loop_field(
-    policy: Any, dynamics: str, state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor
-) -> Tensor:
-    """``dx/dt`` as :meth:`~lemurs.head.PortHamiltonianPolicy.vector_field`, on given neighbourhoods.
-
-    ``∇H = ∇_x Σ_i H^(i)(x)`` by :func:`torch.func.grad` (composes with the outer autograd, so
-    parameter gradients flow through it as through ``create_graph=True``), then
-    ``(J − R)∇H`` with the R and J encodings of the same tokens.
-
-    Shapes:
-        state, goal: ``[B, n, 4]``; member, mask, weight: ``[B·n, S]``; output ``[B, n, 4]``
-    """
-    batch, robots = state.shape[0], state.shape[1]
-    task = policy.task_for(robots)
-    live = task.time_varying and policy.hops == 1
-    member_goal = goal.reshape(-1, STATE)[member]
-
-    def total_energy(x: Tensor) -> tuple[Tensor, tuple[Tensor, Tensor]]:
-        member_state = x.reshape(-1, STATE)[member]
-        edge_weight = live_edge_weights(task, member_state, mask, weight) if live else weight
-        rj, energy = policy.tokens_of_members(member_state, member_goal, mask, member, edge_weight, batch, robots)
-        return policy.hamiltonian(energy).sum(), (rj.features, edge_weight)
-
-    gradient, (features, edge_weight) = torch.func.grad(total_energy, has_aux=True)(state)
-    tokens = TokenSet(features, mask, member, edge_weight, batch, robots)
-    flat_gradient = gradient.reshape(-1, STATE)
-    interconnection = policy.apply_interconnection(policy.j_encoder(tokens), tokens, flat_gradient)
-    flow = (interconnection - policy.apply_dissipation(policy.r_encoder(tokens), tokens, flat_gradient)).view_as(state)
-    if dynamics == "desired":
-        return flow
-    return torch.cat([state[..., VELOCITY:], flow[..., VELOCITY:]], dim=-1)
-
-
 def compiled_field(policy: Any, dynamics: str) -> Callable[..., Tensor]:
     """:func:`compile_function` of :func:`closed_loop_field` for this policy and dynamics (built
     once, kept in its :class:`CompiledState`)."""
@@ -190,40 +159,25 @@ def compiled_field(policy: Any, dynamics: str) -> Callable[..., Tensor]:
     return fields[dynamics]
 
 
-def compile_function(function: Callable[..., Tensor]) -> Callable[..., Tensor]:
-    """``torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)`` with Inductor's
-    on-disk cache and :data:`RECOMPILE_LIMIT`: the one place the head is compiled.
+def compile_function(function: Callable[..., Tensor], dynamic: bool | None = DYNAMIC_SHAPES) -> Callable[..., Tensor]:
+    """``torch.compile(function, fullgraph=True, dynamic=dynamic)`` with Inductor's on-disk
+    cache and :data:`RECOMPILE_LIMIT`: the one place the head is compiled.
 
     Calls without gradients run a second compilation of ``function`` with Inductor's C++
-    wrapper (:data:`CPP_WRAPPER_WITHOUT_GRAD`); calls with gradients the Python wrapper."""
+    wrapper (:data:`CPP_WRAPPER_WITHOUT_GRAD`); calls with gradients the Python wrapper.
+    ``dynamic=None``: sizes are static except those marked dynamic by the caller."""
     use_inductor_cache()
     dynamo = torch._dynamo.config
     dynamo.recompile_limit = max(dynamo.recompile_limit, RECOMPILE_LIMIT)
-    with_grad = torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES)
+    with_grad = torch.compile(function, fullgraph=True, dynamic=dynamic)
     if not CPP_WRAPPER_WITHOUT_GRAD:
         return with_grad
-    without_grad = torch.compile(function, fullgraph=True, dynamic=DYNAMIC_SHAPES, options={"cpp_wrapper": True})
+    without_grad = torch.compile(function, fullgraph=True, dynamic=dynamic, options={"cpp_wrapper": True})
 
     def by_grad_mode(*inputs: Tensor) -> Tensor:
         return (with_grad if torch.is_grad_enabled() else without_grad)(*inputs)
 
     return by_grad_mode
-
-
-def euler_window(
-    policy: Any, dynamics: str, start: Tensor, goal: Tensor, times: Tensor, member: Tensor, mask: Tensor, weight: Tensor
-) -> Tensor:
-    """Euler steps ``x_{k+1} = x_k + (t_{k+1} − t_k) f(x_k)`` of :func:`closed_loop_field` on one
-    fixed neighbourhood, over the grid ``times`` (as torchdiffeq's ``euler`` on that grid).
-
-    Shapes:
-        start, goal: ``[B, n, 4]``; times: ``[K + 1]``; output: ``[K + 1, B, n, 4]``
-    """
-
-    def field(time: Tensor, state: Tensor) -> Tensor:
-        return closed_loop_field(policy, dynamics, state, goal, member, mask, weight)
-
-    return euler_rollout(field, start, times)
 
 
 def compiled_window(policy: Any, dynamics: str) -> Callable[..., Tensor]:
@@ -237,6 +191,31 @@ def compiled_window(policy: Any, dynamics: str) -> Callable[..., Tensor]:
             return euler_window(policy, dynamics, start, goal, times, member, mask, weight)
 
         fields[key] = compile_function(window_of)
+    return fields[key]
+
+
+def compiled_grouped_field(policy: Any, dynamics: str) -> Callable[..., Tensor]:
+    """``neighbourhoods → dx/dt`` by :func:`~lemurs.compiled_fields.grouped_field`, compiled with
+    the group sizes dynamic (one graph per team size and power-of-two width; kept in the
+    policy's :class:`CompiledState`)."""
+    fields = compiled_state(policy).fields
+    key = f"grouped/{dynamics}"
+    if key not in fields:
+
+        def field_of(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor, count: Tensor,
+                     position: Tensor, *entries: Tensor) -> Tensor:  # fmt: skip
+            return grouped_field(policy, dynamics, state, goal, member, mask, weight, list(entries), count, position)
+
+        compiled = compile_function(field_of, dynamic=None)
+
+        def grouped(state: Tensor, goal: Tensor, member: Tensor, mask: Tensor, weight: Tensor) -> Tensor:
+            member, mask, weight = pad_slots(member, mask, weight, group_width(member.shape[1]))
+            entries, count, position = group_inputs(mask)
+            # only the marked sizes are dynamic: a new width is a graph of its own, not a symbol
+            with torch._dynamo.config.patch(automatic_dynamic_shapes=False):
+                return compiled(state, goal, member, mask, weight, count, position, *entries)
+
+        fields[key] = grouped
     return fields[key]
 
 
@@ -262,16 +241,7 @@ def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor
     Shapes:
         member, mask, weight: ``[N, S]`` → ``[N, S']``
     """
-    slots = member.shape[1]
-    bucket = bucket_width(slots)
-    if bucket == slots:
-        return member, mask, weight
-    extra = bucket - slots
-    return (
-        torch.cat([member, member[:, :1].expand(-1, extra)], dim=1),
-        torch.cat([mask, mask.new_zeros(mask.shape[0], extra)], dim=1),
-        torch.cat([weight, weight.new_zeros(weight.shape[0], extra)], dim=1),
-    )
+    return pad_slots(member, mask, weight, bucket_width(member.shape[1]))
 
 
 def slotted_field(policy: Any, dynamics: str) -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
@@ -339,7 +309,8 @@ class CompiledClosedLoop(nn.Module):
 
     Without gradients, where the task builds its time-varying neighbourhoods in given slots,
     they are built inside the compiled call (:func:`slotted_field`) in the slots the previous
-    call needed; else eagerly, then handed to :func:`compiled_field`."""
+    call needed; else eagerly, then handed to :func:`compiled_grouped_field` (no-grad teams of more
+    than 64 robots) or :func:`compiled_field`."""
 
     def __init__(self, policy: Any, goal: Tensor, dynamics: str) -> None:
         super().__init__()
@@ -365,9 +336,11 @@ class CompiledClosedLoop(nn.Module):
             self.slots = needed
             return flow
         member, mask, weight = self.policy.neighbourhoods(state)
-        if self.policy.task_for(state.shape[1]).time_varying:
-            member, mask, weight = bucketed_slots(member, mask, weight)
-        return self.field(state, self.goal, member, mask, weight)
+        if not self.policy.task_for(state.shape[1]).time_varying:
+            return self.field(state, self.goal, member, mask, weight)
+        if uses_groups(self.policy, member.shape[0]):
+            return compiled_grouped_field(self.policy, self.dynamics)(state, self.goal, member, mask, weight)
+        return self.field(state, self.goal, *bucketed_slots(member, mask, weight))
 
 
 # ---------------------------------------------------------------------------------------

@@ -162,7 +162,7 @@ def test_forced_mismatch_falls_back_to_eager_with_a_warning(monkeypatch: pytest.
     warning, the eager rollout returned, eager from then on."""
     eager, fast, state, goal = _pair("self_attention")
 
-    monkeypatch.setattr(compiled, "compile_function", lambda function: lambda *inputs: 1.01 * function(*inputs))
+    monkeypatch.setattr(compiled, "compile_function", lambda function, dynamic=None: lambda *inputs: 1.01 * function(*inputs))
     with pytest.warns(compiled.CompileFallbackWarning, match="differs from eager") as caught:
         trajectory = fast.rollout(state, goal, WINDOW_STEPS)
     assert len(caught) == 1 and "\n" not in str(caught[0].message)
@@ -176,7 +176,7 @@ def test_forced_mismatch_falls_back_to_eager_with_a_warning(monkeypatch: pytest.
 def test_compile_error_falls_back_to_eager(monkeypatch: pytest.MonkeyPatch) -> None:
     eager, fast, state, goal = _pair("self_attention")
 
-    def broken(function):
+    def broken(function, dynamic=None):
         def compiled_function(*inputs):
             raise RuntimeError("backend exploded\nsecond line")
 
@@ -209,7 +209,7 @@ def test_inductor_cache_is_ours_unless_the_user_chose_one(monkeypatch: pytest.Mo
 
 def test_training_check_uses_the_loss_and_leaves_gradients_alone(monkeypatch: pytest.MonkeyPatch) -> None:
     """``check_training_loss`` compares the given loss; ``.grad`` stays as it was."""
-    monkeypatch.setattr(compiled, "compile_function", lambda function: function)
+    monkeypatch.setattr(compiled, "compile_function", lambda function, dynamic=None: function)
     _, fast, state, goal = _pair("mlp", "paper")
     losses = []
 
@@ -296,7 +296,7 @@ def test_compiled_matches_eager_options_on_a_time_varying_graph(options: dict) -
 @pytest.fixture
 def uncompiled_field(monkeypatch: pytest.MonkeyPatch) -> None:
     """The compiled path's plumbing without the compile (seconds instead of minutes)."""
-    monkeypatch.setattr(compiled, "compile_function", lambda function: function)
+    monkeypatch.setattr(compiled, "compile_function", lambda function, dynamic=None: function)
 
 
 def test_training_step_checks_the_loss_once(uncompiled_field: None) -> None:
@@ -353,8 +353,8 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     call (teams of up to 64): the start-up check evaluates in two slots and again wider where a
     neighbourhood outgrew them (a crowded start where every robot hears every other), then the
     Euler rollout makes one call a step in the slots its state needs, and matches eager; 66
-    robots, and training rollouts (with gradients), keep the eagerly built neighbourhoods, and
-    match eager too."""
+    robots (by width groups, without gradients), and training rollouts (with gradients), keep
+    the eagerly built neighbourhoods, and match eager too."""
     torch.manual_seed(0)
     options = dict(robots=robots, backbone_options={"hidden_features": ()})
     eager = create_policy("self_attention", task, **options).double()
@@ -385,7 +385,7 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     for gradient, reference in zip(gradients, eager_gradients):
         torch.testing.assert_close(gradient, reference, rtol=1e-8, atol=1e-12)
     if robots > 64:
-        assert calls == []
+        assert calls == [] and "grouped/robots" in compiled.compiled_state(fast).fields  # by width groups
         return
     crowded = compiled.slot_width(robots)
     assert calls[:2] == [2, crowded]  # the check's first call fell short, the second was wide enough

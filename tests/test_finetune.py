@@ -125,7 +125,7 @@ def test_compiled_tuning_follows_the_eager_one(tmp_path, monkeypatch, capsys) ->
     checkpoint says which path ran and does not store the choice in the policy."""
     from lemurs import compiled
 
-    monkeypatch.setattr(compiled, "compile_function", lambda function: function)
+    monkeypatch.setattr(compiled, "compile_function", lambda function, dynamic=None: function)
     start = _short_policy(tmp_path)
     eager_path, eager = _tune(start, tmp_path / "eager.ckpt", "--no-compile")
     compiled_path, fast = _tune(start, tmp_path / "compiled.ckpt")

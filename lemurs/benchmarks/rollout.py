@@ -3,14 +3,17 @@
 For each task (default fixed and time-varying swapping) and team size (default n = 4, 16,
 64, 256, 1024), one batch of teams (default 1) is rolled out from the task's evaluation
 starts under ``torch.no_grad`` with the policy's solver (Euler). Reported: the median wall
-time, the time per robot-step (seconds / (steps × robots × teams)), and the peak RSS of a
+time, the time per robot-step (seconds / (steps × robots × teams)), the mean neighbourhood
+size ``|S_i|`` along the rollout (``members_per_robot``), the time per member-step (seconds /
+Σ_k Σ_i |S_i|: what a step's cost follows as a team's graph thins out), and the peak RSS of a
 fresh ``spawn`` subprocess per case. The policy is the untrained self-attention policy
 (seeded) unless ``--checkpoint`` gives a trained one; the head's cost is O(edges), so a
 trained policy differs only through the time-varying graphs it produces.
 
 ``--compile`` rolls out with the compiled head (``create_policy(..., compile=True)``); its
 first (short) rollout — the compile and the check against eager — is timed apart as
-``compile_s``. ``--eager-too`` adds the eager rollout of each case to the same process,
+``compile_s``, and one full rollout after it as ``warmup_s`` (graphs of the widths a
+time-varying team meets later compile there). ``--eager-too`` adds the eager rollout of each case to the same process,
 alternating with the compiled one, with ``speedup`` = eager / compiled. ``--ungrouped-too``
 adds the eager rollout with every encoder called once on the whole padded token set
 (``lemurs.width_groups.disabled``), alternating with the default (width groups from 2 048
@@ -109,6 +112,9 @@ def measure_case(
         with torch.no_grad():  # as many steps as takes the timed rollouts' path (one window, or per step)
             policy.rollout(state, goal, steps if steps <= UNROLL_MAX_STEPS else UNROLL_MAX_STEPS + 1)
         extra = {"compile_s": time.perf_counter() - begin, "fallback": compiled_state(policy).fallback or "no"}
+        begin = time.perf_counter()
+        rollout()  # a time-varying graph meets new widths along the way: their graphs compile here, untimed
+        extra["warmup_s"] = time.perf_counter() - begin
     if compile and eager_too:
         eager = create_policy(**{**policy.config, "task": task})
         eager.load_state_dict(policy.state_dict())
@@ -145,6 +151,7 @@ def measure_case(
 
         extra["profile"] = f"{task.name}, n = {robots}, one rollout of {steps} steps:\n{profile_table(rollout)}"
     trajectory = final["trajectory"]
+    members = sum(float(policy.neighbourhoods(state)[1].sum()) for state in trajectory[:-1])  # Σ_k Σ_i |S_i|
     return {
         "task": task.name,
         "robots": robots,
@@ -157,6 +164,8 @@ def measure_case(
         "min_seconds": min(times),
         "us_per_robot_step": 1e6 * median / (steps * robots * teams),
         "ms_per_step": 1000.0 * median / steps,
+        "members_per_robot": members / (steps * robots * teams),
+        "us_per_member_step": 1e6 * median / members,
         "finite": bool(torch.isfinite(trajectory).all()),
         "rss_before_mb": rss_before,
         "peak_rss_mb": peak_rss_mb(),
