@@ -17,7 +17,9 @@ Inside the groups the self-attention encoder runs with the ego axis last
 Only for backbones that encode each ego from its own tokens alone (``Backbone.per_ego``;
 the GNN baselines' graph shift reads their neighbours' rows and are not), for token sets of
 at least :data:`MIN_EGOS` egos (below that a step costs its number of operations, and groups
-add operations), and never under ``torch.compile`` (group sizes depend on the data).
+add operations), and never under ``torch.compile`` (group sizes depend on the data; the
+compiled no-grad field takes its groups as inputs of dynamic size instead,
+:func:`lemurs.compiled_fields.grouped_field`).
 """
 
 from __future__ import annotations
