@@ -151,10 +151,9 @@ def group_inputs(mask: Tensor) -> tuple[list[Tensor], Tensor, Tensor]:
         entries.append(part)
         counts.append(torch.cat([mask.new_ones(size), mask.new_zeros(EXTRA_ENTRIES)]))
         start += size
-    position = torch.empty(nodes, dtype=torch.long, device=mask.device)
-    offsets = torch.cumsum(torch.tensor([0] + [size + EXTRA_ENTRIES for size in sizes[:-1]]), 0).tolist()
-    for offset, size, part in zip(offsets, sizes, entries):
-        position[part[:size]] = torch.arange(offset, offset + size, device=mask.device)
+    # the r-th ego in group order sits behind the copies of the groups before its own
+    position = torch.empty_like(order)
+    position[order] = torch.arange(nodes, device=mask.device) + EXTRA_ENTRIES * group[order]
     count = torch.cat(counts)
     torch._dynamo.mark_dynamic(count, 0)
     return entries, count, position
