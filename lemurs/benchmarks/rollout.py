@@ -13,8 +13,9 @@ trained policy differs only through the time-varying graphs it produces.
 ``--compile`` rolls out with the compiled head (``create_policy(..., compile=True)``); its
 first (short) rollout — the compile and the check against eager — is timed apart as
 ``compile_s``, and one full rollout after it as ``warmup_s`` (graphs of the widths a
-time-varying team meets later compile there). ``--eager-too`` adds the eager rollout of each case to the same process,
-alternating with the compiled one, with ``speedup`` = eager / compiled. ``--ungrouped-too``
+time-varying team meets later compile there). ``--eager-too`` adds the eager rollout of each
+case to the same process, alternating with the compiled one, with ``speedup`` = eager /
+compiled. ``--ungrouped-too``
 adds the eager rollout with every encoder called once on the whole padded token set
 (``lemurs.width_groups.disabled``), alternating with the default (width groups from 2 048
 egos), with ``grouping_speedup`` = ungrouped / default. ``--token-major-too`` adds the eager
