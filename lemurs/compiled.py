@@ -7,16 +7,16 @@ integrate a compiled right-hand side ``f(x) = [v, u]`` (or ``(J − R)∇H``). U
 (:meth:`~lemurs.head.PortHamiltonianPolicy.tokens_of_members`, ``hamiltonian``, the R and J
 operators), traced whole (``fullgraph=True``). Without gradients (evaluation, closed-loop
 validation), a time-varying graph whose task builds its neighbourhoods in a given number of
-slots (``Task.neighbourhoods_in_slots``: the disk graphs of up to 64 robots) is built inside the
-compiled function (:func:`slotted_field`), in as many slots as its largest neighbourhood
-(:func:`slot_width`); an Euler rollout makes one such call a step, which also takes the step
-and counts the slots of the next (:func:`slotted_euler`). Other time-varying graphs, and all of
-them in training, are rebuilt eagerly at every evaluation (as in eager) and their padded
-neighbourhoods handed to the compiled function: without gradients, more than 64 egos (teams
-of more than 64 robots, or k-hop neighbourhoods) to a field that runs the encoders by width
-groups of egos
-(:func:`compiled_grouped_field`, :mod:`lemurs.compiled_fields`; group sizes dynamic, one graph
-per power-of-two width), the others rounded up to an even width (:func:`bucketed_slots`).
+slots (``Task.neighbourhoods_in_slots``: the disk graphs of up to 256 robots) is built inside the
+compiled function (:func:`slotted_field`; teams of up to 64 robots), in as many slots as its
+largest neighbourhood (:func:`slot_width`); an Euler rollout makes one such call a step, which
+also takes the step and counts the slots of the next (:func:`slotted_euler`). Larger such teams
+build it in a compiled call of their own (:func:`compiled_neighbourhoods`). Other time-varying
+graphs, and all of them in training, are rebuilt eagerly at every evaluation (as in eager).
+Without gradients, more than 64 egos (teams of more than 64 robots, or k-hop neighbourhoods)
+go to a field that runs the encoders by width groups of egos (:func:`compiled_grouped_field`,
+:mod:`lemurs.compiled_fields`; group sizes dynamic, one graph per power-of-two width), the
+others, rounded up to an even width (:func:`bucketed_slots`), to :func:`compiled_field`.
 Graphs are otherwise static, one per batch size, team size and slot count
 (:data:`DYNAMIC_SHAPES`), each compiled once per process. A short Euler rollout on a
 fixed graph (a training window: at most :data:`UNROLL_MAX_STEPS` steps) is compiled whole
@@ -48,7 +48,8 @@ import torch
 from torch import Tensor, nn
 
 from lemurs.compiled_fields import (
-    STATE, VELOCITY, closed_loop_field, euler_window, group_inputs, group_width, grouped_field, pad_slots, uses_groups,
+    STATE, VELOCITY, bucketed_slots, closed_loop_field, euler_window, group_inputs, group_width, grouped_field,
+    pad_slots, slot_width, uses_groups,
 )  # fmt: skip
 
 #: Largest relative difference between compiled and eager losses (or rollouts) and parameter
@@ -79,6 +80,10 @@ UNROLL_MAX_STEPS = 8
 #: against 27 s cold). Training graphs keep the Python wrapper: there it measured 1.19x per step
 #: but doubled the cold compile (117 -> 240 s, batch 100, n = 4). docs/benchmarks.md.
 CPP_WRAPPER_WITHOUT_GRAD = True
+#: No-grad time-varying teams of up to this many robots build their neighbourhoods inside the
+#: field's own compiled graph (:func:`slotted_field`); larger ones whose task builds them in
+#: given slots, in a compiled call of their own (:func:`compiled_neighbourhoods`).
+SLOTTED_FIELD_MAX_ROBOTS = 64
 
 
 class CompileFallbackWarning(UserWarning):
@@ -219,31 +224,6 @@ def compiled_grouped_field(policy: Any, dynamics: str) -> Callable[..., Tensor]:
     return fields[key]
 
 
-def bucket_width(slots: int) -> int:
-    """``2⌈S/2⌉``: the padded width of a time-varying graph's neighbourhoods under compile, so
-    that its changing largest neighbourhood maps to half as many compiled shapes. Padding slots
-    (mask False, weight 0, member the ego) change nothing the head computes, but cost as much as
-    real ones, hence no coarser buckets."""
-    return max(2, slots + slots % 2)
-
-
-def slot_width(needed: int) -> int:
-    """The slots of a no-grad call that builds its neighbourhoods inside (:func:`slotted_field`):
-    the largest neighbourhood itself, at least 2 (one slot measured slower than two). Unlike
-    :func:`bucket_width`, odd widths get graphs of their own: no-grad graphs cold-compile in
-    about 30 s, and the padding slot they save measured 9 % of a 64-robot step."""
-    return max(2, needed)
-
-
-def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Neighbourhoods padded to :func:`bucket_width` slots.
-
-    Shapes:
-        member, mask, weight: ``[N, S]`` → ``[N, S']``
-    """
-    return pad_slots(member, mask, weight, bucket_width(member.shape[1]))
-
-
 def slotted_field(policy: Any, dynamics: str) -> Callable[..., tuple[Tensor, Tensor, Tensor]]:
     """:func:`compile_function` of ``(x, goal, Δt, slots) → (dx/dt, x + Δt·dx/dt, needed)``: the
     task's neighbourhoods of ``x`` in ``slots`` slots (``Task.neighbourhoods_in_slots``, detached
@@ -268,15 +248,37 @@ def slotted_field(policy: Any, dynamics: str) -> Callable[..., tuple[Tensor, Ten
     return fields[key]
 
 
-def builds_slots_inside(policy: Any, state: Tensor) -> bool:
-    """Whether a rollout from ``state`` builds its neighbourhoods inside the compiled call: no
-    gradients, a time-varying graph of one hop whose task builds it in given slots (disk graphs
-    of up to 64 robots). Training steps measured 7 % slower with them inside the graph (n = 4,
-    batch 100), no-grad 64-robot rollouts 1.3x faster."""
+def builds_in_slots(policy: Any, state: Tensor) -> bool:
+    """Whether a step from ``state`` can build its neighbourhoods in a compiled call: no
+    gradients, a time-varying graph of one hop whose task builds it in given slots at this team
+    size (disk graphs of up to 256 robots)."""
     task = policy.task_for(state.shape[1])
     if torch.is_grad_enabled() or not task.time_varying or policy.hops != 1:
         return False
     return task.neighbourhoods_in_slots(state.detach(), 1) is not None
+
+
+def builds_slots_inside(policy: Any, state: Tensor) -> bool:
+    """Whether a rollout from ``state`` builds its neighbourhoods inside the field's compiled
+    call (:func:`slotted_field`): :func:`builds_in_slots`, teams of up to
+    :data:`SLOTTED_FIELD_MAX_ROBOTS` robots. Training steps measured 7 % slower with them inside
+    the graph (n = 4, batch 100), no-grad 64-robot rollouts 1.3x faster."""
+    return state.shape[1] <= SLOTTED_FIELD_MAX_ROBOTS and builds_in_slots(policy, state)
+
+
+def compiled_neighbourhoods(policy: Any) -> Callable[..., tuple[Tensor, Tensor, Tensor, Tensor]]:
+    """:func:`compile_function` of ``(x, slots) → Task.neighbourhoods_in_slots(x, slots)``
+    (detached, as in eager): the neighbourhoods of a larger team in a compiled call of their
+    own, handed to the grouped field. One graph per slot count (kept in the policy's
+    :class:`CompiledState`)."""
+    fields = compiled_state(policy).fields
+    if "neighbourhoods" not in fields:
+
+        def neighbourhoods_of(state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+            return policy.task_for(state.shape[1]).neighbourhoods_in_slots(state.detach(), slots)
+
+        fields["neighbourhoods"] = compile_function(neighbourhoods_of)
+    return fields["neighbourhoods"]
 
 
 def slotted_euler(policy: Any, dynamics: str, start: Tensor, goal: Tensor, times: Tensor) -> Tensor:
@@ -309,8 +311,10 @@ class CompiledClosedLoop(nn.Module):
 
     Without gradients, where the task builds its time-varying neighbourhoods in given slots,
     they are built inside the compiled call (:func:`slotted_field`) in the slots the previous
-    call needed; else eagerly, then handed to :func:`compiled_grouped_field` (no-grad teams of more
-    than 64 robots) or :func:`compiled_field`."""
+    call needed (teams of up to 64 robots), or in a compiled call of their own
+    (:meth:`neighbourhoods`, larger teams); else eagerly. They are then handed to
+    :func:`compiled_grouped_field` (no-grad teams of more than 64 robots) or
+    :func:`compiled_field`."""
 
     def __init__(self, policy: Any, goal: Tensor, dynamics: str) -> None:
         super().__init__()
@@ -318,7 +322,25 @@ class CompiledClosedLoop(nn.Module):
         self.goal = goal
         self.dynamics = dynamics
         self.field = compiled_field(policy, dynamics)
-        self.slots: int | None = None  # slots of the next slotted call; 0: neighbourhoods built eagerly
+        self.slots: int | None = None  # slots of the next slotted call; 0: neighbourhoods built apart
+        self.built: int | None = None  # slots of the next compiled neighbourhood build; 0: built eagerly
+
+    def neighbourhoods(self, state: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+        """``policy.neighbourhoods(state)``: by :func:`compiled_neighbourhoods` where
+        :func:`builds_in_slots`, in a power-of-two number of slots (the previous call's; again
+        wider where a neighbourhood outgrew them), cut to the largest ``|S_i|``; else eagerly."""
+        if self.built is None:
+            self.built = group_width(1) if builds_in_slots(self.policy, state) else 0
+        if not self.built:
+            return self.policy.neighbourhoods(state)
+        build = compiled_neighbourhoods(self.policy)
+        member, mask, weight, needed = build(state, self.built)
+        needed = int(needed)
+        if needed > self.built:
+            member, mask, weight, _ = build(state, group_width(needed))
+        self.built = group_width(needed)
+        weight = weight.to(state.dtype)
+        return member[:, :needed].contiguous(), mask[:, :needed].contiguous(), weight[:, :needed].contiguous()
 
     def forward(self, time: Tensor, state: Tensor) -> Tensor:
         if torch.is_grad_enabled() and not state.requires_grad:
@@ -335,7 +357,7 @@ class CompiledClosedLoop(nn.Module):
                 flow, _, _ = field(state, self.goal, no_step, needed)
             self.slots = needed
             return flow
-        member, mask, weight = self.policy.neighbourhoods(state)
+        member, mask, weight = self.neighbourhoods(state)
         if not self.policy.task_for(state.shape[1]).time_varying:
             return self.field(state, self.goal, member, mask, weight)
         if uses_groups(self.policy, member.shape[0]):

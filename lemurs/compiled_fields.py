@@ -18,7 +18,9 @@ specialise. The values are those of one call on the whole padded set (padding sl
 nothing the head computes), to float round-off. Only for policies whose three encoders encode
 each ego from its own tokens (``Backbone.per_ego``; not the GNN baselines).
 
-This module imports neither the head nor :mod:`lemurs.compiled` (which imports it).
+The padding helpers of the compiled calls live here too (:func:`pad_slots`,
+:func:`bucketed_slots`, :func:`slot_width`, :func:`group_width`). This module imports neither
+the head nor :mod:`lemurs.compiled` (which imports it).
 """
 
 from __future__ import annotations
@@ -104,6 +106,32 @@ def pad_slots(member: Tensor, mask: Tensor, weight: Tensor, slots: int) -> tuple
         torch.cat([mask, mask.new_zeros(mask.shape[0], extra)], dim=1),
         torch.cat([weight, weight.new_zeros(weight.shape[0], extra)], dim=1),
     )
+
+
+def bucket_width(slots: int) -> int:
+    """``2⌈S/2⌉``: the padded width of a time-varying graph's neighbourhoods under compile, so
+    that its changing largest neighbourhood maps to half as many compiled shapes. Padding slots
+    (mask False, weight 0, member the ego) change nothing the head computes, but cost as much as
+    real ones, hence no coarser buckets."""
+    return max(2, slots + slots % 2)
+
+
+def slot_width(needed: int) -> int:
+    """The slots of a no-grad call that builds its neighbourhoods inside
+    (:func:`lemurs.compiled.slotted_field`): the largest neighbourhood itself, at least 2 (one
+    slot measured slower than two). Unlike
+    :func:`bucket_width`, odd widths get graphs of their own: no-grad graphs cold-compile in
+    about 30 s, and the padding slot they save measured 9 % of a 64-robot step."""
+    return max(2, needed)
+
+
+def bucketed_slots(member: Tensor, mask: Tensor, weight: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Neighbourhoods padded to :func:`bucket_width` slots.
+
+    Shapes:
+        member, mask, weight: ``[N, S]`` → ``[N, S']``
+    """
+    return pad_slots(member, mask, weight, bucket_width(member.shape[1]))
 
 
 def group_width(slots: int) -> int:

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from .graphs import (
-    CELL_LIST_THRESHOLD,
+    DENSE_SLOTS_THRESHOLD,
     Graph,
     disk_graph,
     disk_neighbourhoods,
@@ -256,7 +256,7 @@ class Task:
         they need, in operations whose shapes ``slots`` fixes, or ``None`` where this task (at
         this team size) builds them eagerly only (the default). A compiled time-varying rollout
         without gradients builds them inside its graph, and again wider where ``slots`` fell short
-        (:mod:`lemurs.compiled`). Disk-graph tasks: teams of up to 64 robots
+        (:mod:`lemurs.compiled`). Disk-graph tasks: teams of up to 256 robots
         (:func:`~lemurs.tasks.graphs.disk_neighbourhoods_in_slots`).
 
         Shapes:
@@ -326,8 +326,8 @@ class DiskGraphTask(Task):
     :meth:`~Task.edge_weight` (time-varying swapping, flocking): ``S_i = {j : ‖p_i − p_j‖ < range}``.
 
     Subclasses set ``communication_range`` and ``edge_weight``; this gives :meth:`graph` and the
-    padded neighbourhoods, straight from the distances for teams of up to 64 robots (also in
-    given slots, for compiled rollouts).
+    padded neighbourhoods, straight from the distances for teams of up to 64 robots (and in
+    given slots for teams of up to 256 robots, for compiled rollouts).
     """
 
     time_varying = True
@@ -343,8 +343,8 @@ class DiskGraphTask(Task):
         return disk_neighbourhoods(state[..., :2], self.communication_range, self.edge_weight)
 
     def neighbourhoods_in_slots(self, state: Tensor, slots: int) -> tuple[Tensor, Tensor, Tensor, Tensor] | None:
-        """:meth:`neighbourhoods` in ``slots`` slots for teams of up to 64 robots (dense over the
+        """:meth:`neighbourhoods` in ``slots`` slots for teams of up to 256 robots (dense over the
         team; :func:`~lemurs.tasks.graphs.disk_neighbourhoods_in_slots`), else ``None``."""
-        if state.shape[1] > CELL_LIST_THRESHOLD:
+        if state.shape[1] > DENSE_SLOTS_THRESHOLD:
             return None
         return disk_neighbourhoods_in_slots(state[..., :2], self.communication_range, self.edge_weight, slots)

@@ -16,8 +16,9 @@ import torch
 from torch import Tensor
 
 __all__ = [
-    "CELL_LIST_THRESHOLD", "Graph", "disk_graph", "disk_neighbourhoods", "disk_neighbourhoods_in_slots", "disk_pairs",
-    "neighbour_edges", "padded_neighbourhoods", "ring_graph", "ring_pairs", "squared_norm", "upper_pairs",
+    "CELL_LIST_THRESHOLD", "DENSE_SLOTS_THRESHOLD", "Graph", "disk_graph", "disk_neighbourhoods",
+    "disk_neighbourhoods_in_slots", "disk_pairs", "neighbour_edges", "padded_neighbourhoods", "ring_graph",
+    "ring_pairs", "squared_norm", "upper_pairs",
 ]  # fmt: skip
 
 
@@ -52,6 +53,10 @@ class Graph:
 
 #: Teams larger than this use the cell list in :func:`disk_pairs` (``method="auto"``).
 CELL_LIST_THRESHOLD = 64
+#: The largest team :func:`disk_neighbourhoods_in_slots` builds (dense over the team's pairs):
+#: compiled, 0.12 against 0.80 ms for the cell list at 128 robots, 0.30 against 0.75 ms at 256,
+#: no faster at 512 (1 thread).
+DENSE_SLOTS_THRESHOLD = 256
 #: The cell list keeps a table of every cell while there are at most this many cells per robot
 #: (else it looks cells up in the sorted keys).
 DENSE_CELLS_PER_ROBOT = 16
@@ -354,7 +359,7 @@ def disk_neighbourhoods(
 def disk_neighbourhoods_in_slots(
     positions: Tensor, radius: float, weight: Callable[[Tensor], Tensor], slots: int
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """:func:`disk_neighbourhoods` of a team of up to :data:`CELL_LIST_THRESHOLD` robots in
+    """:func:`disk_neighbourhoods` of a team of up to :data:`DENSE_SLOTS_THRESHOLD` robots in
     exactly ``slots`` slots, and the slots they need (the largest ``|S_i|``).
 
     Where ``slots`` is at least that, the first ``|S_i|`` slots of every ego are those of
@@ -368,9 +373,9 @@ def disk_neighbourhoods_in_slots(
         positions: ``[B, n, 2]`` → member, mask, weight ``[B·n, slots]``; needed ``[]`` (long)
     """
     batch, robots, _ = positions.shape
-    if robots > CELL_LIST_THRESHOLD:
+    if robots > DENSE_SLOTS_THRESHOLD:
         raise ValueError(
-            f"disk_neighbourhoods_in_slots is dense over the team: at most {CELL_LIST_THRESHOLD} robots, not {robots}"
+            f"disk_neighbourhoods_in_slots is dense over the team: at most {DENSE_SLOTS_THRESHOLD} robots, not {robots}"
         )
     squared, key = _disk_keys(positions, radius)
     needed = (key < robots).sum(-1).amax() if batch * robots else torch.ones((), dtype=torch.long)

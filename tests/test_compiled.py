@@ -353,8 +353,8 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
     call (teams of up to 64): the start-up check evaluates in two slots and again wider where a
     neighbourhood outgrew them (a crowded start where every robot hears every other), then the
     Euler rollout makes one call a step in the slots its state needs, and matches eager; 66
-    robots (by width groups, without gradients), and training rollouts (with gradients), keep
-    the eagerly built neighbourhoods, and match eager too."""
+    robots (by width groups, without gradients) build them in a compiled call of their own, and
+    training rollouts (with gradients) eagerly, and match eager too."""
     torch.manual_seed(0)
     options = dict(robots=robots, backbone_options={"hidden_features": ()})
     eager = create_policy("self_attention", task, **options).double()
@@ -371,13 +371,21 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
         return field_of(state, goal, increment, slots)
 
     compiled.compiled_state(fast).fields["slotted/robots"] = counted
+    builds: list[int] = []
+    build_of = compiled.compiled_neighbourhoods(fast)
+
+    def counted_build(state, slots):
+        builds.append(slots)
+        return build_of(state, slots)
+
+    compiled.compiled_state(fast).fields["neighbourhoods"] = counted_build
     with warnings.catch_warnings():
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
         with torch.no_grad():
             trajectory = fast.rollout(state, goal, 12)
-        without_grad = list(calls)
+        without_grad, without_builds = list(calls), list(builds)
         loss, gradients = _loss_and_gradients(fast, state, goal, 3)
-    assert calls == without_grad  # training steps keep the eagerly built neighbourhoods
+    assert calls == without_grad and builds == without_builds  # training builds them eagerly
     with torch.no_grad():
         torch.testing.assert_close(trajectory, eager.rollout(state, goal, 12), rtol=1e-9, atol=1e-12)
     eager_loss, eager_gradients = _loss_and_gradients(eager, state, goal, 3)
@@ -386,7 +394,17 @@ def test_time_varying_neighbourhoods_inside_the_compiled_field(uncompiled_field:
         torch.testing.assert_close(gradient, reference, rtol=1e-8, atol=1e-12)
     if robots > 64:
         assert calls == [] and "grouped/robots" in compiled.compiled_state(fast).fields  # by width groups
+        # the neighbourhoods in a compiled call of their own, in the power of two of the previous
+        # call's largest |S_i| (2 at first), again wider where one outgrew it: the check's
+        # crowded start needs 66 slots (128), then every step of the rollout
+        needed = [int(eager.neighbourhoods(x)[1].sum(-1).max()) for x in trajectory[:-1]]
+        expected, slots = [2, 128], 2
+        for width in needed:
+            expected += [slots] if width <= slots else [slots, compiled.group_width(width)]
+            slots = compiled.group_width(width)
+        assert builds == expected and needed[0] == robots
         return
+    assert builds == []
     crowded = compiled.slot_width(robots)
     assert calls[:2] == [2, crowded]  # the check's first call fell short, the second was wide enough
     # then one call a step, in the slots its own state needs (at least 2), counted by the previous call

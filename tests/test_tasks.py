@@ -362,8 +362,8 @@ def test_disk_neighbourhoods_in_slots_hand_example():
     assert mask.sum().item() == 5 and weight[:, 2:].abs().sum().item() == 0 and int(needed) == 2
     member, mask, weight, needed = disk_neighbourhoods_in_slots(positions, 1.5, lambda d: d + 10, 1)
     assert member.tolist() == [[0], [1], [2]] and mask.all() and int(needed) == 2
-    with pytest.raises(ValueError, match="at most 64 robots"):
-        disk_neighbourhoods_in_slots(torch.zeros(1, 65, 2), 1.5, lambda d: d, 4)
+    with pytest.raises(ValueError, match="at most 256 robots"):
+        disk_neighbourhoods_in_slots(torch.zeros(1, 257, 2), 1.5, lambda d: d, 4)
 
 
 def test_neighbourhoods_in_slots_are_the_padded_neighbourhoods():
@@ -373,7 +373,7 @@ def test_neighbourhoods_in_slots_are_the_padded_neighbourhoods():
     team where every robot hears every other, coincident robots, a NaN robot)."""
     supported = []
     for name in TASKS:
-        for robots in (4, 12, 64, 66):
+        for robots in (4, 12, 64, 66, 256, 258):
             task = create_task(name, robots=robots)
             state, _ = task.sample_initial(3, torch.Generator().manual_seed(robots))
             crowded = state.clone()
@@ -401,7 +401,8 @@ def test_neighbourhoods_in_slots_are_the_padded_neighbourhoods():
                     assert not mask[:, kept:].any() and not weight[:, kept:].any()
                     assert torch.equal(member[:, kept:], ego.expand(-1, slots - kept))
     assert supported, "no registered task builds its neighbourhoods in given slots"
-    assert all(robots <= graphs.CELL_LIST_THRESHOLD for _, robots in supported)
+    assert all(robots <= graphs.DENSE_SLOTS_THRESHOLD for _, robots in supported)
+    assert {robots for _, robots in supported} >= {4, 256}
 
 
 @pytest.mark.parametrize("name", TIME_VARYING)
