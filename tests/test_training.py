@@ -595,3 +595,6 @@ def test_train_step_and_rollout_benchmarks_run(tmp_path: Path) -> None:
         ("fixed_swapping", 4), ("fixed_swapping", 8), ("time_varying_swapping", 4), ("time_varying_swapping", 8)
     ]  # fmt: skip
     assert all(row["finite"] and row["us_per_robot_step"] > 0 for row in rows)
+    for row in rows[:2]:  # the ring: every robot with itself and its two neighbours, |S_i| = 3
+        assert row["members_per_robot"] == 3 and row["members_squared_per_robot"] == 9
+        assert row["us_per_member_step"] == pytest.approx(row["us_per_robot_step"] / 3)

@@ -4,9 +4,10 @@ For each task (default fixed and time-varying swapping) and team size (default n
 64, 256, 1024), one batch of teams (default 1) is rolled out from the task's evaluation
 starts under ``torch.no_grad`` with the policy's solver (Euler). Reported: the median wall
 time, the time per robot-step (seconds / (steps × robots × teams)), the mean neighbourhood
-size ``|S_i|`` along the rollout (``members_per_robot``), the time per member-step (seconds /
-Σ_k Σ_i |S_i|: what a step's cost follows as a team's graph thins out), and the peak RSS of a
-fresh ``spawn`` subprocess per case. The policy is the untrained self-attention policy
+size ``|S_i|`` along the rollout (``members_per_robot``) and its mean square
+(``members_squared_per_robot``: self-attention's work per ego grows with ``|S_i|²``), the time
+per member-step (seconds / Σ_k Σ_i |S_i|: what a step's cost follows as a team's graph thins
+out), and the peak RSS of a fresh ``spawn`` subprocess per case. The policy is the untrained self-attention policy
 (seeded) unless ``--checkpoint`` gives a trained one; the head's cost is O(edges), so a
 trained policy differs only through the time-varying graphs it produces.
 
@@ -152,7 +153,9 @@ def measure_case(
 
         extra["profile"] = f"{task.name}, n = {robots}, one rollout of {steps} steps:\n{profile_table(rollout)}"
     trajectory = final["trajectory"]
-    members = sum(float(policy.neighbourhoods(state)[1].sum()) for state in trajectory[:-1])  # Σ_k Σ_i |S_i|
+    sizes = [policy.neighbourhoods(state)[1].sum(-1).double() for state in trajectory[:-1]]  # |S_i| per step
+    members = sum(float(size.sum()) for size in sizes)  # Σ_k Σ_i |S_i|
+    squared = sum(float(size.pow(2).sum()) for size in sizes)  # Σ_k Σ_i |S_i|²
     return {
         "task": task.name,
         "robots": robots,
@@ -166,6 +169,7 @@ def measure_case(
         "us_per_robot_step": 1e6 * median / (steps * robots * teams),
         "ms_per_step": 1000.0 * median / steps,
         "members_per_robot": members / (steps * robots * teams),
+        "members_squared_per_robot": squared / (steps * robots * teams),
         "us_per_member_step": 1e6 * median / members,
         "finite": bool(torch.isfinite(trajectory).all()),
         "rss_before_mb": rss_before,
