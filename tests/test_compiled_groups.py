@@ -93,8 +93,9 @@ def test_no_groups_for_a_pairwise_energy() -> None:
 
 @pytest.mark.slow
 def test_compiled_rollout_of_a_large_team_by_groups() -> None:
-    """A no-grad compiled rollout of 100 robots on time-varying swapping runs by groups, stays
-    compiled and equals eager over 30 steps."""
+    """A no-grad compiled rollout of 100 robots on time-varying swapping builds its
+    neighbourhoods in a compiled call, runs by groups, stays compiled and equals eager over 30
+    steps."""
     torch.manual_seed(0)
     eager = create_policy("self_attention", "time_varying_swapping", robots=100)
     fast = create_policy("self_attention", "time_varying_swapping", robots=100, compile=True)
@@ -104,6 +105,6 @@ def test_compiled_rollout_of_a_large_team_by_groups() -> None:
         warnings.simplefilter("error", compiled.CompileFallbackWarning)
         trajectory = fast.rollout(state, goal, 30)
         reference = eager.rollout(state, goal, 30)
-    assert "grouped/robots" in compiled.compiled_state(fast).fields
+    assert {"grouped/robots", "neighbourhoods"} <= set(compiled.compiled_state(fast).fields)
     assert compiled.execution_path(fast) == "compiled"
     torch.testing.assert_close(trajectory, reference, rtol=1e-4, atol=1e-4)
