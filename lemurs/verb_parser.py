@@ -17,15 +17,25 @@ from typing import Any, NoReturn, Sequence
 
 from jsonargparse import ArgumentParser, DefaultHelpFormatter
 
+from lemurs.help_text import fill_paragraphs, plain_text
+
 _PARSER_KEY = re.compile(r'Parser key "([^"]+)"(?: element \d+)?:\s*(.*)', re.DOTALL)
 _EXPECTED = re.compile(r"Expected a <class '(\w+)'>\. Got value: (.*)", re.DOTALL)
 
 
 class VerbHelpFormatter(DefaultHelpFormatter):
-    """Each option's help as written (its text already names the default where it matters)."""
+    """Each option's help as written (its text already names the default where it matters),
+    in plain text; a description (a module's docstring for ``lemurs bench SUITE``) wrapped by
+    paragraph, without its markup."""
 
     def _get_help_string(self, action: argparse.Action) -> str:
-        return action.help or ""
+        return plain_text(action.help or "")
+
+    def start_section(self, heading: str | None) -> None:
+        super().start_section(plain_text(heading) if heading else heading)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return fill_paragraphs(text, width, indent)
 
 
 class VerbParser(ArgumentParser):

@@ -1,9 +1,11 @@
 """``lemurs fit | validate | test --help`` and their one-line option errors.
 
 * :class:`LemursArgumentParser` — LightningCLI's parser whose help lists the project's
-  options first (run options, checkpoint, ``--model.*``, ``--data.*``), each with a line of
-  help, and Lightning's Trainer options (``--trainer.*``) after them, with a short usage line
-  instead of every option and without jsonargparse's "Linked arguments" section.
+  options first (run options, checkpoint, ``--model.*``, ``--data.*``, ``--tuning.*``), each
+  with a line of help, and Lightning's Trainer options (``--trainer.*``) after them, the ones a
+  run sets first, each with the first sentence of Lightning's help; a short usage line instead
+  of every option and no "Linked arguments" section. :class:`LemursHelpFormatter` writes it
+  as plain text (:func:`lemurs.help_text.plain_text`).
 * :func:`explain_parse_error` — jsonargparse's multi-line messages as one line naming the
   option the user typed (``--data.robots``, not the linked ``model.robots``) and, for an
   unknown option, the valid ones.
@@ -16,7 +18,10 @@ import difflib
 import re
 from typing import Any, Iterable
 
+from jsonargparse import DefaultHelpFormatter
 from lightning.pytorch.cli import LightningArgumentParser
+
+from lemurs.help_text import fill_paragraphs, first_sentence, plain_text
 
 #: ``data.*`` options that are linked into the model (set once, under ``data.``).
 LINKED_KEYS = ("task", "robots", "variant", "step")
@@ -34,6 +39,10 @@ OPTION_HELP = {
     "(robots: p' = v, v' = u) or the port-Hamiltonian closed loop (desired: x' = (J - R) grad H).",
     "--seed_everything": "seed of the weights and the training batches (true: a random seed, recorded in the run).",
     "--weights_only": "load checkpoints as plain tensors only (default: true for lemurs checkpoints).",
+    "--trainer.max_steps": "optimizer steps to train for (-1: no limit; the training data is endless, so a run "
+    "stops at max_steps or max_time).",
+    "--trainer.val_check_interval": "training steps between validations (an integer, with "
+    "check_val_every_n_epoch null: the training data is endless).",
 }
 CKPT_PATH_HELP = {
     "fit": "resume training: 'last' continues --run_name's run from its checkpoints/last.ckpt "
@@ -43,6 +52,51 @@ CKPT_PATH_HELP = {
     "test": "the checkpoint to test: a .ckpt file, or 'last' / 'best' of --run_name's run.",
 }
 TRAINER_PREFIX = "--trainer."
+#: Lightning Trainer options listed first in ``--help`` (the ones a run of this project sets).
+TRAINER_FIRST = (
+    "max_steps", "max_time", "val_check_interval", "check_val_every_n_epoch", "num_sanity_val_steps",
+    "log_every_n_steps", "enable_progress_bar", "enable_model_summary", "accelerator", "devices",
+    "strategy", "precision", "gradient_clip_val",
+)  # fmt: skip
+#: Titles of the help's sections, by rank (see :func:`_rank`).
+SECTION_TITLES = {
+    1: "Checkpoint",
+    2: "Model (--model.*)",
+    3: "Data (--data.*)",
+    4: "Closed-loop tuning after imitation (--tuning.*; off unless --tuning.steps > 0)",
+    5: "Lightning Trainer options (--trainer.*; the project's options are above)",
+}
+TRAINER_DESCRIPTION = (
+    "Each with the first sentence of Lightning's help; --trainer.callbacks.help CLASS (logger, "
+    "profiler, plugins, accelerator, strategy alike) shows a class's own options."
+)
+_KNOWN_SUBCLASSES = re.compile(r", known subclasses: [^)]*\)$")
+
+
+class LemursHelpFormatter(DefaultHelpFormatter):
+    """jsonargparse's help formatter writing plain text: docstring markup removed, Lightning's
+    Trainer options with the first sentence of their help and without the list of known
+    subclasses, descriptions wrapped by paragraph."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = super()._get_help_string(action)
+        cut = max(text.rfind(" (type: "), text.rfind(" (default: "), text.rfind(" (required"))
+        body, suffix = (text[:cut], text[cut:]) if cut >= 0 else (text, "")
+        body = plain_text(body)
+        if str(action.dest).startswith("trainer."):
+            body = first_sentence(body)
+        return body + _KNOWN_SUBCLASSES.sub(")", suffix)
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if str(action.dest).startswith("trainer.") and all(o.endswith(".help") for o in action.option_strings or [""]):
+            return ""  # --trainer.X.help: named once, in the section's description
+        return super()._format_action(action)
+
+    def start_section(self, heading: str | None) -> None:
+        super().start_section(plain_text(heading) if heading else heading)
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        return fill_paragraphs(text, width, indent)
 
 
 def _first_option(group: Any) -> str:
@@ -53,9 +107,11 @@ def _first_option(group: Any) -> str:
 
 
 def _rank(group: Any) -> int:
-    """Help order: run options, checkpoint, model, data, then Lightning's Trainer."""
+    """Help order: run options, checkpoint, model, data, tuning, then Lightning's Trainer."""
     option = _first_option(group)
     if option.startswith(TRAINER_PREFIX) or option == "--trainer":
+        return 5
+    if option.startswith("--tuning"):
         return 4
     if option.startswith("--model"):
         return 2
@@ -66,8 +122,21 @@ def _rank(group: Any) -> int:
     return 0
 
 
+def _trainer_order(action: argparse.Action) -> int:
+    """``--trainer CONFIG`` first, then :data:`TRAINER_FIRST`, then Lightning's order."""
+    head, _, name = str(action.dest).partition(".")
+    if not name:
+        return -1
+    return TRAINER_FIRST.index(name) if name in TRAINER_FIRST else len(TRAINER_FIRST)
+
+
 class LemursArgumentParser(LightningArgumentParser):
-    """LightningCLI's parser with the project's options first in ``--help`` (parsing unchanged)."""
+    """LightningCLI's parser with the project's options first in ``--help``, as plain text
+    (parsing unchanged)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", LemursHelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def format_help(self, *args: Any, **kwargs: Any) -> str:
         subcommand = str(self.prog).split()[-1] if self.prog else ""
@@ -81,11 +150,15 @@ class LemursArgumentParser(LightningArgumentParser):
         usage, description = self.usage, self.description
         links = getattr(self, "_links_group", None)
         shown = [group for group in groups if group is not links and getattr(group, "_group_actions", None)]
+        saved = [(group, group.title, group.description, list(group._group_actions)) for group in shown]
         for group in shown:
-            if _rank(group) == 4:
-                group.title = "Lightning Trainer options (--trainer.*; the project's options are above)"
-            elif _rank(group) == 1:
-                group.title = "Checkpoint"
+            rank = _rank(group)
+            group.title = SECTION_TITLES.get(rank, group.title)
+            if rank in (2, 3) and group.description is None and saved[shown.index(group)][1]:
+                group.description = saved[shown.index(group)][1]  # the class's one-line docstring
+            if rank == 5:
+                group.description = TRAINER_DESCRIPTION
+                group._group_actions.sort(key=_trainer_order)
         self._action_groups = sorted(shown, key=_rank)
         self.usage = f"lemurs {subcommand} [--config FILE.yaml ...] [--OPTION VALUE ...]"
         self.description = (
@@ -98,6 +171,8 @@ class LemursArgumentParser(LightningArgumentParser):
             return super().format_help(*args, **kwargs)
         finally:
             self._action_groups, self.usage, self.description = groups, usage, description
+            for group, title, group_description, actions in saved:
+                group.title, group.description, group._group_actions = title, group_description, actions
 
 
 # ---------------------------------------------------------------------------------------
