@@ -1,4 +1,4 @@
-# The paper's training protocol (spec §4); every other config is stacked on this one:
+# The paper's training settings (method §4.2); every other config stacks on this one:
 #   lemurs fit --config configs/base.yaml --config configs/experiments/fixed_swapping-self_attention.yaml
 seed_everything: 0           # training seed (weights, batch draws); the data seed is data.data_seed
 run_root: runs               # run directory: run_root/run_name

@@ -7,7 +7,7 @@ also track the expert over the first 0.4 s better than standing still at n = 4 a
 ``tests/test_pretrained.py`` asks of an example).
 
     python scripts/export_pretrained.py examples/pretrained sweeps/closed_loop_cpu [more sweeps ...]
-    python scripts/export_pretrained.py --runs '*-mixedrobots8x16x32' examples/pretrained sweeps/closed_loop_large_teams
+    python scripts/export_pretrained.py --runs 'fixed_swapping-*' examples/pretrained sweeps/closed_loop_cpu
 
 ``--runs GLOB`` keeps only the runs whose name matches (a sweep whose variants were chosen by
 different scores, say). ``--tuned CKPT`` writes a ``lemurs finetune`` output as

@@ -149,11 +149,11 @@ def test_paper_comparison_dry_run_lists_36_runs(capsys):
 
 def test_cpu_comparison_has_the_same_grid_sized_for_two_cores():
     paper = expand_runs(load_spec(SWEEPS / "paper_comparison.yaml"))
-    cpu_spec = load_spec(SWEEPS / "paper_comparison_cpu.yaml")
+    cpu_spec = load_spec(SWEEPS / "results_comparison.yaml")
     cpu = expand_runs(cpu_spec)
     assert [r.name for r in cpu] == [r.name for r in paper]
     assert cpu_spec.jobs == 2
-    assert 2000 <= cpu_spec.overrides["trainer.max_steps"] <= 3000
+    assert cpu_spec.overrides["trainer.max_steps"] == 1000  # the budget docs/results.md reports
     assert cpu_spec.overrides["data.eval_windows"] < 200
 
 

@@ -1,5 +1,4 @@
-# Backbone layer: TransformerConv layers over each ego's token graph, with relative-state
-# edge features (backbones/graph_transformer.py). Any team size. The options are the defaults.
+# Backbone layer: TransformerConv layers over each ego's token graph (backbones/graph_transformer.py), any team size.
 #   lemurs fit --config configs/base.yaml --config configs/backbones/graph_transformer.yaml
 model:
   backbone: graph_transformer

@@ -1,5 +1,4 @@
-# Backbone layer: mean-aggregating GraphConv layers over each ego's token graph
-# (backbones/message_passing.py). Any team size. The options are the defaults.
+# Backbone layer: mean-aggregating GraphConv layers over each ego's token graph (backbones/message_passing.py), any team size.
 #   lemurs fit --config configs/base.yaml --config configs/backbones/message_passing.yaml
 model:
   backbone: message_passing

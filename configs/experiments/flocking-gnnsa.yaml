@@ -1,6 +1,5 @@
-# Paper protocol (Sec. Results, spec §4): flocking with the paper baseline GNN with self-attention (fixed team size).
+# The paper's training settings for the GNNSA baseline on flocking, with the matched head (method §4.2).
 #   lemurs fit --config configs/base.yaml --config configs/experiments/flocking-gnnsa.yaml --seed_everything 0
-# (seeds 0, 1, 2 for the comparison). J form: the backbone's default.
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
   val_check_interval: 500
@@ -11,7 +10,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
-  compile: true             # measured: 1.9x faster over 10 000 steps, cold compile included (docs/benchmarks.md)
+  compile: true             # compiled rollouts (method §5; timings: docs/benchmarks.md)
 data:
   task: flocking
   variant: release

@@ -1,15 +1,6 @@
-# Paper protocol (Sec. Results, spec §4): time_varying_swapping with the LEMURS: the paper's self-attention encoder (2208 parameters at any n).
+# The time-varying-swapping recipe: the paper's training settings with the matched head's options (method §4.2).
 #   lemurs fit --config configs/base.yaml --config configs/experiments/time_varying_swapping-self_attention.yaml --seed_everything 0
-# (seeds 0, 1, 2 for the comparison). J form: the backbone's default. The training recipe
-# measured in closed loop (docs/results.md): the matched head with every robot's own learned
-# spring to its goal and damping (model.own_gains) over a damping floor of 0.5, trained at n = 4
-# alone, the best checkpoint chosen by how closely the executed 10 s closed loop follows the
-# expert at n = 4 and 12. Unlike the other two tasks, mixing teams of 8 and 16 into every batch
-# does not help here (configs/sweeps/closed_loop_tv_recipe.yaml, closed_loop_own_gains.yaml).
-# With the floor and that choice the policies end 0.060 / 0.109 / 0.66 m from the goals at
-# n = 4 / 12 / 64 (expert 0.046 / 0.085 / 0.36; 3 seeds, configs/sweeps/closed_loop_tracking.yaml),
-# against 0.15 / 0.26 / 1.35 m without the floor, chosen by the final distance.
-best_by: closed_loop_tracking  # best.ckpt: how closely the 10 s closed loop follows the expert
+best_by: closed_loop_tracking  # best.ckpt: how closely the executed 10 s loop follows the expert (method §4.3)
 trainer:
   max_steps: 10000          # the paper's 10 000 epochs are optimizer steps
   val_check_interval: 500
@@ -20,7 +11,7 @@ model:
   hops: 1
   solver: euler
   lr: 0.001
-  compile: true             # measured: 2.6x faster over 10 000 steps, cold compile included (docs/benchmarks.md)
+  compile: true             # compiled rollouts (method §5; timings: docs/benchmarks.md)
   structure: matched
   anchor: deviation
   own_gains: true           # every robot's own learned spring to its goal and damping
@@ -37,4 +28,4 @@ data:
   window_stride: null
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
-  mixed_robots: []           # measured: trained at n = 4 alone ends closer at n = 4, 12, 64 here
+  mixed_robots: []           # trained at n = 4 alone

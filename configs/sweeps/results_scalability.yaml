@@ -1,11 +1,5 @@
-# The scalability study behind docs/results.md: self-attention trained with n = 4, 8, 16
-# robots (3 tasks x 3 team sizes x 5 seeds = 45 runs) on the budget of one 2-core CPU: 300
-# steps per run (the paper: 10 000), lr 1e-2, batches of 50 windows redrawn every step, 100
-# training trajectories per team size, two runs at a time with one thread each. Then every run
-# is tested on n = 4 ... 64:
-#
-#   lemurs sweep configs/sweeps/results_scalability.yaml
-#   lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3
+# The scalability grid of scalability.yaml sized for a 2-core CPU (300 steps, lr 1e-2, 100 trajectories per team size).
+#   lemurs sweep configs/sweeps/results_scalability.yaml && lemurs evaluate --scalability sweeps/results_scalability --robots 4 8 16 32 64 --trials 3
 name: results_scalability
 configs: [configs/base.yaml]
 run_config: configs/experiments/{task}-{backbone}.yaml
@@ -16,10 +10,10 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
-  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
-  model.compile: false       # short runs: compiling pays after ~1 500-2 500 steps (docs/benchmarks.md)
+  tuning.steps: 0            # the studies compare imitation: no tuning stage
+  model.compile: false       # short runs train eager (docs/benchmarks.md)
   data.mixed_robots: []      # one team size per run: the study's axis is the training n
-  model.energy_context: neighbourhood  # as measured (docs/results.md); flocking's config has since moved to pairwise
+  model.energy_context: neighbourhood  # every task; flocking with its recipe's pairwise context: results_scalability_flocking_pairwise
   trainer.max_steps: 300
   trainer.val_check_interval: 100
   trainer.enable_progress_bar: false

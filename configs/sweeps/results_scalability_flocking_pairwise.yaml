@@ -1,12 +1,5 @@
-# The flocking rows of the scalability study (results_scalability.yaml) with flocking's default
-# energy context, pairwise (configs/experiments/flocking-self_attention.yaml): self-attention
-# trained with n = 4, 8, 16 robots, one team size per run, 5 seeds, on the study's budget (300
-# steps, lr 1e-2, batches of 50 windows redrawn every step, 100 training trajectories per team
-# size), then tested on n = 4 ... 64:
-#
-#   lemurs sweep configs/sweeps/results_scalability_flocking_pairwise.yaml
-#   lemurs evaluate --scalability sweeps/results_scalability_flocking_pairwise --robots 4 8 16 32 64 --trials 3
-#   lemurs bench closed-loop --sweep sweeps/results_scalability_flocking_pairwise --robots 4 12 64 --trials 10
+# The flocking rows of results_scalability.yaml with the flocking recipe's pairwise energy context.
+#   lemurs sweep configs/sweeps/results_scalability_flocking_pairwise.yaml && lemurs evaluate --scalability sweeps/results_scalability_flocking_pairwise --robots 4 8 16 32 64 --trials 3
 name: results_scalability_flocking_pairwise
 configs: [configs/base.yaml]
 run_config: configs/experiments/{task}-{backbone}.yaml
@@ -17,7 +10,7 @@ grid:
   overrides:
     data.robots: [4, 8, 16]
 overrides:
-  tuning.steps: 0            # the paper's studies compare imitation (window losses, training sizes); the fixed-swapping config's tuning stage is left out
+  tuning.steps: 0            # the studies compare imitation: no tuning stage
   data.mixed_robots: []      # one team size per run: the study's axis is the training n
   model.energy_context: pairwise
   trainer.max_steps: 300

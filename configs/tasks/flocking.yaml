@@ -2,4 +2,4 @@
 # Stack on the base: lemurs fit --config configs/base.yaml --config configs/tasks/flocking.yaml
 data:
   task: flocking
-  variant: release          # the expert that generated the paper's data (spec §2.4); or: paper
+  variant: release          # the expert that generated the paper's data (spec §2.6); or: paper

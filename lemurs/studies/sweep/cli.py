@@ -17,8 +17,8 @@ def build_parser() -> VerbParser:
         prog="lemurs sweep",
         one_line_errors=False,
         description="Run a grid of `lemurs fit` runs (tasks x backbones x seeds x overrides) from a sweep spec.",
-        epilog="Example: lemurs sweep configs/sweeps/paper_comparison_cpu.yaml --jobs 2; "
-        "then lemurs compare sweeps/paper_comparison_cpu",
+        epilog="Example: lemurs sweep configs/sweeps/results_comparison.yaml --jobs 2; "
+        "then lemurs compare sweeps/results_comparison",
     )
     parser.add_argument("spec", help="sweep spec YAML (see configs/sweeps/)")
     parser.add_argument("--sweep-dir", help="where runs, logs and the index go (default sweeps/<name>)")
