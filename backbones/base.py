@@ -1,7 +1,7 @@
 """The backbone contract: per-ego neighbourhood tokens in, per-token encodings out.
 
 The port-Hamiltonian head (``lemurs.head``) builds three backbones, one each for R, J and H
-(spec §3), and calls them on a :class:`TokenSet`. A backbone is a plain
+(method §3), and calls them on a :class:`TokenSet`. A backbone is a plain
 ``torch.nn.Module``; it knows nothing of J, R, H, tasks or training.
 """
 
@@ -23,7 +23,7 @@ class TokenSet:
     over the team: memory grows with the number of (ego, member) pairs.
 
     Shapes:
-        features: ``[N, S, F]`` token features (spec §3: 4 for R and J, 6 for H)
+        features: ``[N, S, F]`` token features (method §3: 4 for R and J, 6 for H)
         mask: ``[N, S]`` bool, True for real tokens
         member: ``[N, S]`` long, flat robot index of each slot's robot (padding: the ego)
         weight: ``[N, S]`` weighted adjacency ``A_{e, member}`` of the task's graph
@@ -71,7 +71,7 @@ class TokenSet:
         ``pattern="complete"``: every real token of an ego to every other real token of the
         same ego (and itself); ``"star"``: every real token to the ego's self token and back,
         plus self loops. Tokens of different egos are never connected, so a PyG layer run on
-        this graph sees one ego's neighbourhood only (the head's locality, spec §3).
+        this graph sees one ego's neighbourhood only (the head's locality, method §3).
         Source row first, target row second (PyG convention). Cached per pattern.
 
         Shapes:

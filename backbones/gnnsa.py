@@ -1,4 +1,4 @@
-"""The GNNSA baseline of the paper (Sec. Results, Appendix; spec §3 "Baselines")."""
+"""The GNNSA baseline of the paper (Sec. Results, Appendix; method §3 "Baselines")."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from .layers import GraphShiftLayer, SelfAttentionLayer, softmax_last
 from .registry import register_backbone
 
 #: Token features the attention reads: the relative state ``Δx`` (the first 4 features of
-#: both the R/J tokens and the H tokens, spec §3).
+#: both the R/J tokens and the H tokens, method §3).
 ATTENTION_IN_FEATURES = 4
 #: Width of the attention's queries, keys and values (paper Appendix: 8).
 ATTENTION_FEATURES = 8

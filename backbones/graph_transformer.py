@@ -1,4 +1,4 @@
-"""A scalable graph-transformer encoder on PyG's ``TransformerConv`` (spec §3, backbones)."""
+"""A scalable graph-transformer encoder on PyG's ``TransformerConv`` (method §3, backbones)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ class GraphTransformer(Backbone):
     Every ego's tokens form their own small graph (:meth:`TokenSet.token_edge_index`,
     ``"complete"`` by default; tokens of different egos are never connected, so the
     encodings of ego ``i`` depend on ``S_i`` only and the policy keeps the 3k-hop locality
-    of spec §3). Each layer is PyG's :class:`~torch_geometric.nn.conv.TransformerConv`
+    of method §3). Each layer is PyG's :class:`~torch_geometric.nn.conv.TransformerConv`
     (Shi et al. 2021) with edge features, followed by ``tanh``:
 
     .. math::

@@ -230,7 +230,7 @@ _SHIFT_KEY = "relative_graph_shift"
 def relative_graph_shift(tokens: TokenSet) -> Tensor:
     r"""Each ego's graph shift operator over its ``n`` relative team slots.
 
-    The team's weighted adjacency ``A`` (spec §2: ``A_ij`` of the task's graph, self loops
+    The team's weighted adjacency ``A`` (method §2: ``A_ij`` of the task's graph, self loops
     included) is rebuilt from every ego's row (``TokenSet.weight`` at ``TokenSet.member``)
     and arranged like the slots of :func:`team_slots`:
 
@@ -239,7 +239,7 @@ def relative_graph_shift(tokens: TokenSet) -> Tensor:
 
     **Decision**: restricted to the subgraph induced by the ego's neighbourhood ``S_i``, so
     ``S_i X_i`` mixes the tokens of ``S_i`` along the graph's edges between them and the
-    encodings depend on nothing outside ``S_i`` (the head's 3k-hop locality, spec §3).
+    encodings depend on nothing outside ``S_i`` (the head's 3k-hop locality, method §3).
     This needs the rows of the neighbours, so the token set must hold whole teams (it does
     in the head; a robot-by-robot token set, as in ``lemurs.deploy``, is refused).
     Cached on the token set.
@@ -307,7 +307,7 @@ class SelfAttentionLayer(nn.Module):
         S = \beta(Q)^\top \beta(K) / \sqrt{|S_i|},\quad
         Y = \gamma(\beta(V)\,\mathrm{softmax}(S)^\top),\quad X' = \alpha(A_Z Y)
 
-    with ``β = sigmoid`` and ``γ = α = swish``, no biases. **Decision** (spec §3): the
+    with ``β = sigmoid`` and ``γ = α = swish``, no biases. **Decision** (method §3): the
     attention map is token × token (``|S_i| × |S_i|``), softmax over the keys, masked to the
     ego's real tokens. ``A_Q, A_K, A_V`` are stored as one fused ``[3r, h]`` matrix; the
     parameter count is the paper's ``3 r h + d r``.
@@ -330,7 +330,7 @@ class SelfAttentionLayer(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """PyTorch's default U(±1/sqrt(fan_in)) (spec §3: not the release's N(0, 1))."""
+        """PyTorch's default U(±1/sqrt(fan_in)) (method §3: not the release's N(0, 1))."""
         self.query_key_value.reset_parameters()
         self.output.reset_parameters()
 

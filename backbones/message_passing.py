@@ -1,4 +1,4 @@
-"""A scalable message-passing encoder on PyG's ``GraphConv`` (spec §3, backbones)."""
+"""A scalable message-passing encoder on PyG's ``GraphConv`` (method §3, backbones)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ class MessagePassingEncoder(Backbone):
     Every ego's tokens form their own small graph (:meth:`TokenSet.token_edge_index`,
     ``"star"`` by default: the ego's self token linked with each neighbour token, plus self
     loops; tokens of different egos are never connected, so the policy keeps the 3k-hop
-    locality of spec §3). Each layer is PyG's :class:`~torch_geometric.nn.conv.GraphConv`
+    locality of method §3). Each layer is PyG's :class:`~torch_geometric.nn.conv.GraphConv`
     (Morris et al. 2019) with mean aggregation, followed by ``tanh`` (bounded encodings,
     as in :class:`~lemurs.backbones.graph_transformer.GraphTransformer`):
 

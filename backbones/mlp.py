@@ -1,4 +1,4 @@
-"""The MLP baseline of the paper (Sec. Results, Appendix; spec §3 "Baselines")."""
+"""The MLP baseline of the paper (Sec. Results, Appendix; method §3 "Baselines")."""
 
 from __future__ import annotations
 

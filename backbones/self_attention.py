@@ -1,4 +1,4 @@
-"""The LEMURS self-attention encoder (paper Eqs. (selfattention)–(selfattention2), spec §3)."""
+"""The LEMURS self-attention encoder (paper Eqs. (selfattention)–(selfattention2), method §3)."""
 
 from __future__ import annotations
 

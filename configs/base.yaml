@@ -22,7 +22,7 @@ model:
   backbone_options: null
   j_form: null               # the backbone's default (self_attention: gyrator)
   hops: 1
-  dynamics: robots           # integrate p' = v, v' = u (spec §3)
+  dynamics: robots           # integrate p' = v, v' = u (method §3)
   solver: euler
   adjoint: false
   lr: 0.001

@@ -1,5 +1,8 @@
 """lemurs: learning distributed multi-robot interactions with port-Hamiltonian neural ODEs.
 
+The docstrings' citations "method §N" refer to the sections of docs/method.md, the method as
+implemented (dynamics, tasks and experts, the head, training and evaluation).
+
 The public API::
 
     import lemurs

@@ -1,5 +1,5 @@
 """Distributed deployment: each robot computes its own control from neighbours' messages
-in three communication rounds (paper Sec. "Deploying LEMURS", spec §3).
+in three communication rounds (paper Sec. "Deploying LEMURS", method §3).
 
 1. robot i receives ``x_j`` (and, for the matched head's anchor, the goal ``x̄_j``) from
    every neighbour and computes ``Z^J_ij``, ``Z^R_ij``,

@@ -1,4 +1,4 @@
-"""What the learned energy ``H = Σ_e H^(e)`` is computed from, per ego (spec §3, §3.1).
+"""What the learned energy ``H = Σ_e H^(e)`` is computed from, per ego (method §3, §3.1).
 
 The paper's head reads the printed H tokens; the matched head reads position-only tokens,
 anchors its quadratic terms at the goal layout and adds the robots' kinetic energy. Both
@@ -17,7 +17,7 @@ from lemurs.neighbourhood import CUTOFF_PLATEAU, energy_tokens, positions_only, 
 
 STATE = 4
 VELOCITY = 2
-#: How the matched head anchors its potential (spec §3.1); ``"self"``: the goal-offset (self)
+#: How the matched head anchors its potential (method §3.1); ``"self"``: the goal-offset (self)
 #: tokens only, for tasks without a goal layout (flocking).
 ANCHORS = ("deviation", "goal_offset", "none", "self")
 
@@ -71,7 +71,7 @@ def matched_energy_tokens(
     norm_offset: float,
     cutoff_plateau: float = CUTOFF_PLATEAU,
 ) -> EnergyTokens:
-    """The matched head's energy terms (spec §3.1): ``H^(e) = ½‖v_e‖² + U^(e)(p)``.
+    """The matched head's energy terms (method §3.1): ``H^(e) = ½‖v_e‖² + U^(e)(p)``.
 
     The H backbone reads position-only tokens ``[Δp, 0, 0, smoothed norms of Δp]``. ``anchor``:
 

@@ -1,11 +1,11 @@
-"""The port-Hamiltonian neural-ODE head shared by every backbone (paper Sec. LEMURS, spec §3).
+"""The port-Hamiltonian neural-ODE head shared by every backbone (paper Sec. LEMURS, method §3).
 
 A backbone encodes each ego's neighbourhood tokens three times — for R, J and H — and this
 head turns the encodings into ``J`` (skew), ``R`` (PSD) and ``H ≥ 0``, computes ``∇H`` by
 autograd of ``Σ_i H^(i)`` (which sums the neighbour terms ``∂H^(j)/∂x_i`` exactly), the
 policy ``u`` and rolls out the closed loop (forward Euler; torchdiffeq's other solvers). Two structures:
 
-* ``"matched"`` (default, spec §3.1): ``H = Σ_i ½‖v_i‖² + U(p)`` with ``U ≥ 0`` from the H
+* ``"matched"`` (default, method §3.1): ``H = Σ_i ½‖v_i‖² + U(p)`` with ``U ≥ 0`` from the H
   backbone on position-only tokens, ``J = [[0, I], [−I, J_vv]]``, ``R = [[0, 0], [0, R_vv]]``.
   Then ``ṗ = ∂H/∂v = v`` exactly, so the desired flow *is* what the robots execute,
   ``u = −∇_p U + (J_vv − R_vv) v`` and along the executed closed loop
@@ -48,7 +48,7 @@ DYNAMICS = ("robots", "desired")
 SOLVERS = ("euler", "midpoint", "rk4", "dopri5")
 STRUCTURES = ("matched", "paper")
 ENERGY_CONTEXTS = ("neighbourhood", "pairwise")
-#: How the matched head anchors its potential at the goal layout (spec §3.1).
+#: How the matched head anchors its potential at the goal layout (method §3.1).
 ANCHORS = ("deviation", "goal_offset", "none")
 
 STATE = 4  # n_x: position (2) and velocity (2)
@@ -77,8 +77,8 @@ class PortHamiltonianPolicy(nn.Module):
         backbone: registered backbone name (``lemurs.backbones.list_backbones()``).
         backbone_options: extra keyword arguments for the three backbone instances.
         structure: ``"matched"`` (default; the executed closed loop is port-Hamiltonian,
-            spec §3.1) or ``"paper"`` (the paper's head, spec §3); see the module docstring.
-        anchor: matched only, how ``U`` is anchored at the goal layout (spec §3.1):
+            method §3.1) or ``"paper"`` (the paper's head, method §3); see the module docstring.
+        anchor: matched only, how ``U`` is anchored at the goal layout (method §3.1):
             ``"deviation"`` (default) each quadratic term uses its token's deviation from its
             value with every robot on its goal (same members); ``"goal_offset"`` the tokens
             carry each member's own goal offset ``p_m − p̄_m`` (as the authors' release does);
@@ -89,7 +89,7 @@ class PortHamiltonianPolicy(nn.Module):
         hops: ``k`` of the k-hop neighbourhoods ``N_i^k`` (1 or 2 …).
         dynamics: what a training rollout integrates: ``"robots"`` (default) the robots'
             known dynamics driven by the policy, ``ṗ = v, v̇ = u``; ``"desired"`` the desired
-            flow ``ẋ = (J − R)∇H`` on all coordinates (spec §3 **Decision**, as the release
+            flow ``ẋ = (J − R)∇H`` on all coordinates (method §3 **Decision**, as the release
             does). Identical under the matched structure. Evaluation always integrates what
             the robots execute (``rollout(..., dynamics="robots")``).
         solver: torchdiffeq method, ``euler`` (default), ``midpoint``, ``rk4``, ``dopri5``.
@@ -280,7 +280,7 @@ class PortHamiltonianPolicy(nn.Module):
         return rj_tokens, energy.tokens
 
     def token_sets(self, state: Tensor, goal: Tensor) -> tuple[TokenSet, EnergyTokens]:
-        """R/J tokens and everything ``H`` is computed from (spec §3, §3.1)."""
+        """R/J tokens and everything ``H`` is computed from (method §3, §3.1)."""
         return self.tokens_of_members(*self.members(state, goal))
 
     def members(self, state: Tensor, goal: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, int, int]:
@@ -467,7 +467,7 @@ class PortHamiltonianPolicy(nn.Module):
 
         Zero where the executed dynamics (``ṗ = v, v̇ = u``) equal the desired flow: by
         construction under the matched structure; the paper's passivity guarantee covers
-        the desired flow only (spec §3).
+        the desired flow only (method §3).
         """
         flow = self.evaluate(state, goal).flow
         return (flow[..., :2] - state[..., 2:]).norm(dim=-1)

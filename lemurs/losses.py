@@ -1,4 +1,4 @@
-"""Training losses on demonstration windows, by name (``model.loss``; spec §4).
+"""Training losses on demonstration windows, by name (``model.loss``; method §4).
 
 A loss is a function ``(policy, trajectory, goal) -> (loss, rollout)`` registered with
 :func:`register_loss`; the LightningModule calls the one named by ``model.loss``. Each rolls
@@ -50,7 +50,7 @@ def _window_errors(policy, trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Te
 
 @register_loss("window")
 def window_loss(policy, trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
-    """The demonstration loss of spec §4 on a batch of windows.
+    """The demonstration loss of method §4 on a batch of windows.
 
     ``L = 1/(B (w − 1)) Σ_b Σ_{r=1}^{w−1} ‖x_b(rT) − x̄_b(rT)‖²`` (robots and the 4
     coordinates summed), rolled out from each window's first sample.

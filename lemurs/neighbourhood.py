@@ -1,5 +1,5 @@
 """Padded per-ego neighbourhoods (from :meth:`lemurs.tasks.Task.neighbourhoods`) to k hops
-and token features (spec §3, "Inputs for R and J" and "Inputs for H")."""
+and token features (method §3, "Inputs for R and J" and "Inputs for H")."""
 
 from __future__ import annotations
 
@@ -84,14 +84,14 @@ def relative_from_members(member_state: Tensor, member_goal: Tensor, mask: Tenso
 
 def positions_only(relative: Tensor) -> Tensor:
     """Token features with the velocity coordinates zeroed (the matched head's potential
-    depends on positions only, spec §3.1). Shapes: ``[..., 4]`` → ``[..., 4]``."""
+    depends on positions only, method §3.1). Shapes: ``[..., 4]`` → ``[..., 4]``."""
     return torch.cat([relative[..., :2], torch.zeros_like(relative[..., 2:])], dim=-1)
 
 
 def energy_tokens(relative: Tensor, mask: Tensor, offset: float = 1e-3) -> Tensor:
     """H tokens: ``[Δx_ii, 0, 0]`` and ``[Δx_ij, ‖Δx_ij‖^(1/4), ‖Δx_ij‖]``.
 
-    **Decision** (spec §3): both norms are smoothed, ``(‖Δx‖² + δ)^(1/8)`` and
+    **Decision** (method §3): both norms are smoothed, ``(‖Δx‖² + δ)^(1/8)`` and
     ``(‖Δx‖² + δ)^(1/2)`` with ``δ = offset``, so ∇H and its derivatives stay finite when
     two robots meet.
 
@@ -114,9 +114,9 @@ def range_cutoff(distance: Tensor, radius: float, plateau: float = CUTOFF_PLATEA
     """A C¹ weight that is 1 below ``plateau · radius`` and fades to 0 (with zero slope) at ``radius``.
 
     ``c(s) = 1`` for ``s < h``, ``½(1 + cos(π (s − h)/(1 − h)))`` for ``h ≤ s ≤ 1``, 0 beyond, with
-    ``s = distance / radius``, ``h = plateau`` (the bump of spec §2.3). The matched head weighs its
+    ``s = distance / radius``, ``h = plateau`` (the bump of method §2.3). The matched head weighs its
     pair terms with it on a distance-based graph, so a neighbour that enters or leaves the
-    range adds or removes nothing discontinuously from H (spec §3.1).
+    range adds or removes nothing discontinuously from H (method §3.1).
 
     Shapes:
         distance: any; output: the same

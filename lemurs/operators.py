@@ -1,4 +1,4 @@
-"""The pairwise operators that apply R and J without forming them (cost O(edges), spec §3).
+"""The pairwise operators that apply R and J without forming them (cost O(edges), method §3).
 
 Both work per (ego, member) token of a :class:`~lemurs.backbones.base.TokenSet` and scatter
 into the rows of the robots involved; :func:`dense_operators` applies

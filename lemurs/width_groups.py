@@ -1,4 +1,4 @@
-"""Encoders run on groups of egos of similar neighbourhood size (large teams, spec §3).
+"""Encoders run on groups of egos of similar neighbourhood size (large teams, method §3).
 
 A :class:`~lemurs.backbones.base.TokenSet` pads every ego to the largest ``|S_e|`` of the
 batch, and a backbone costs as much per padding slot as per real one (self-attention:

@@ -1,4 +1,4 @@
-"""Demonstration tasks (spec §2), installed as ``lemurs.tasks``.
+"""Demonstration tasks (method §2), installed as ``lemurs.tasks``.
 
 One task per file, with its expert; each registers itself through
 :mod:`lemurs.tasks.registry` (``docs/adding-a-task.md``)::

@@ -1,8 +1,8 @@
-"""The task interface (spec §1): double-integrator dynamics and the :class:`Task` base class.
+"""The task interface (method §1): double-integrator dynamics and the :class:`Task` base class.
 
 Contents:
 
-* Robot dynamics and its port-Hamiltonian description (spec §1): :func:`robot_dynamics`,
+* Robot dynamics and its port-Hamiltonian description (method §1): :func:`robot_dynamics`,
   :func:`robot_hamiltonian` and the per-robot matrices ``J_s``, ``R_s``, ``F_s``.
 * :class:`Task` — the interface every task implements; :class:`DiskGraphTask` — what the tasks
   over a disk graph share (its graph and neighbourhoods). The communication graphs it builds
@@ -48,17 +48,17 @@ __all__ = [
 ]
 
 # ---------------------------------------------------------------------------------------
-# Robot dynamics (spec §1)
+# Robot dynamics (method §1)
 # ---------------------------------------------------------------------------------------
 
 STATE_DIM = 4
 CONTROL_DIM = 2
-#: ε of the σ-norm used by every expert (spec §2.3, §2.4).
+#: ε of the σ-norm used by every expert (method §2.3, §2.4).
 SIGMA_NORM_EPSILON = 0.1
 
 
 def robot_dynamics(state: Tensor, control: Tensor) -> Tensor:
-    """Open-loop double integrator of every robot: ṗ = v, v̇ = u (spec §1).
+    """Open-loop double integrator of every robot: ṗ = v, v̇ = u (method §1).
 
     Shapes:
         state: ``[..., robots, 4]`` (position, velocity); control: ``[..., robots, 2]``
@@ -68,7 +68,7 @@ def robot_dynamics(state: Tensor, control: Tensor) -> Tensor:
 
 
 def robot_hamiltonian(state: Tensor) -> Tensor:
-    """Open-loop Hamiltonian H_s = Σ_i ½‖v_i‖² (kinetic energy, unit mass; spec §1).
+    """Open-loop Hamiltonian H_s = Σ_i ½‖v_i‖² (kinetic energy, unit mass; method §1).
 
     Shapes:
         state: ``[batch, robots, 4]`` → ``[batch]``
@@ -95,7 +95,7 @@ def robot_input_matrix(dtype: torch.dtype = torch.float32, device: Any = None) -
 
 
 def sigma_norm(vector: Tensor, epsilon: float = SIGMA_NORM_EPSILON) -> Tensor:
-    """σ-norm ‖z‖_σ = (sqrt(1 + ε‖z‖²) − 1)/ε over the last axis (spec §2.3).
+    """σ-norm ‖z‖_σ = (sqrt(1 + ε‖z‖²) − 1)/ε over the last axis (method §2.3).
 
     **Decision**: computed in the algebraically equal, cancellation-free form
     ‖z‖² / (sqrt(1 + ε‖z‖²) + 1), so float32 stays accurate for nearby robots.
@@ -127,7 +127,7 @@ def check_positive_int(value: Any, what: str) -> int:
 
 
 class Task:
-    """A multi-robot task: robots, starts, goals, communication graph and expert (spec §2).
+    """A multi-robot task: robots, starts, goals, communication graph and expert (method §2).
 
     Concrete tasks subclass this and implement :meth:`sample_initial`, :meth:`graph` and
     :meth:`expert_control` (and :meth:`sample_evaluation_initial` when evaluation starts
@@ -149,7 +149,7 @@ class Task:
         goal_layout: whether the goals form a layout the team rests in (every robot on its own
             goal, zero velocity: swapping). Flocking's goal is the origin for everyone, its
             spacing comes from the pair potential, so it has none. The matched head anchors
-            its potential at the goal layout where there is one (spec §3.1).
+            its potential at the goal layout where there is one (method §3.1).
         communication_range: the disk graph's range, ``None`` for a fixed graph (the matched
             head fades its pair terms out before it, so H stays continuous when edges change).
     """
@@ -202,7 +202,7 @@ class Task:
         options = ", ".join(f"{key}={value!r}" for key, value in self.config.items() if key != "name")
         return f"{type(self).__name__}({options})"
 
-    # -- robot model (spec §1) -----------------------------------------------------------
+    # -- robot model (method §1) -----------------------------------------------------------
     @property
     def J_s(self) -> Tensor:
         """Per-robot interconnection [[0, I], [−I, 0]], ``[4, 4]``."""

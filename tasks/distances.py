@@ -1,5 +1,5 @@
 """Distances between the robots of a team over a trajectory, and the summary metrics of
-demonstrations (spec §4): the one home of the minimum inter-robot distance, of the
+demonstrations (method §4): the one home of the minimum inter-robot distance, of the
 close-pair count, of the final distance to the goals and of the test loss against the expert
 (:func:`trajectory_loss`), used by the dataset metadata, the closed-loop validation of
 training and the evaluation (:mod:`lemurs.studies.metrics`).
@@ -31,7 +31,7 @@ def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, include_start: bool = False) -> Tensor:
-    """Test loss of the learned rollout against the expert's, per trial (spec §4, paper Eq. (loss_function)).
+    """Test loss of the learned rollout against the expert's, per trial (method §4, paper Eq. (loss_function)).
 
     ``ℓ = (1/K) Σ_{r=1}^{K} Σ_i ‖x_i(rT) − x̄_i(rT)‖²``, divided by ``n`` when ``per_robot``
     (the paper's scalability plot normalises the test loss by the team size).

@@ -1,4 +1,4 @@
-"""Fixed swapping (spec §2.1): two columns swap to the diagonally opposite slots over a fixed ring."""
+"""Fixed swapping (method §2.1): two columns swap to the diagonally opposite slots over a fixed ring."""
 
 from __future__ import annotations
 

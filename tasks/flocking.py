@@ -1,4 +1,4 @@
-"""Flocking (spec §2.3): Olfati-Saber's (2006) algorithm, the flock gathering at the origin."""
+"""Flocking (method §2.3): Olfati-Saber's (2006) algorithm, the flock gathering at the origin."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from .registry import register_task
 
 @register_task("flocking")
 class FlockingTask(DiskGraphTask):
-    """Olfati-Saber flocking with a navigational term towards the origin (spec §2.3, §2.4).
+    """Olfati-Saber flocking with a navigational term towards the origin (method §2.3, §2.4).
 
     With ε = 0.1, the σ-norm ‖z‖_σ = (sqrt(1 + ε‖z‖²) − 1)/ε, d = 1, r = 1.2,
     d_σ = ‖d‖_σ, r_σ = ‖r‖_σ, the bump ρ_h(s) = 1 on [0, h), ½(1 + cos(π (s − h)/(1 − h))) on
@@ -31,7 +31,7 @@ class FlockingTask(DiskGraphTask):
     ρ_h(0) = 1.
 
     Starts: positions U[0, 4)² per robot, velocities 0. Evaluation starts (the release,
-    spec §2.4): positions N(0, 0.5²) per coordinate, velocities 0.
+    method §2.4): positions N(0, 0.5²) per coordinate, velocities 0.
 
     **Decision**: ``evaluation_spread`` chooses how those starts grow with the team.
     ``release`` (default) keeps N(0, 0.5²) at every n, so every robot of a large team starts

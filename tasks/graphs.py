@@ -1,4 +1,4 @@
-"""Communication graphs (spec §2): the :class:`Graph` edge list, the ring and disk graphs, and
+"""Communication graphs (method §2): the :class:`Graph` edge list, the ring and disk graphs, and
 the padded per-ego neighbourhoods the head reads.
 
 :func:`ring_graph` is cached and state independent; :func:`disk_graph` uses brute force for
@@ -34,7 +34,7 @@ class Graph:
 
     Shapes:
         edge_index: ``[2, E]`` (long)
-        edge_weight: ``[E]``, the weighted adjacency ``A_ij`` (spec §2), self loops included
+        edge_weight: ``[E]``, the weighted adjacency ``A_ij`` (method §2), self loops included
     """
 
     edge_index: Tensor
@@ -95,7 +95,7 @@ def _ring_graph_cached(batch: int, robots: int, device: str) -> Graph:
 
 
 def ring_graph(batch: int, robots: int, device: torch.device | str | None = None) -> Graph:
-    """Fixed ring i ↔ (i ± 1) mod n with self loops, weights all 1 (spec §2.1).
+    """Fixed ring i ↔ (i ± 1) mod n with self loops, weights all 1 (method §2.1).
 
     Cached per ``(batch, robots, device)``: it does not depend on the state. The cached
     tensors are shared between callers; do not modify them in place. For n = 2 the ring is
@@ -330,7 +330,7 @@ def padded_neighbourhoods(graph: Graph) -> tuple[Tensor, Tensor, Tensor]:
     padded_weight = torch.zeros(nodes, slots, dtype=graph.edge_weight.dtype, device=device)
     padded_weight[target, slot] = weight
     if nodes and not bool((member[:, 0] == torch.arange(nodes, device=device)).all() and mask[:, 0].all()):
-        raise ValueError("the task's graph must contain a self loop for every robot (spec §1)")
+        raise ValueError("the task's graph must contain a self loop for every robot (method §1)")
     return member, mask, padded_weight
 
 

@@ -1,5 +1,5 @@
 """Expert rollouts from finite starts: the one redraw policy of the dataset generator and the
-evaluation (spec §2.4).
+evaluation (method §2.4).
 
 A start whose expert trajectory is not finite (two robots exactly coincident make the
 expert's repulsion blow up) is replaced by a fresh start from the same generator, at most

@@ -1,4 +1,4 @@
-"""What the two swapping tasks share (spec §2.1, §2.4): the start / goal layout and the experts."""
+"""What the two swapping tasks share (method §2.1, §2.4): the start / goal layout and the experts."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from .graphs import neighbour_edges
 __all__ = ["SWAPPING_COLUMN_X", "SWAPPING_SPACING", "SwappingTask", "swapping_layout"]
 
 # ---------------------------------------------------------------------------------------
-# Start / goal layout of the swapping tasks (spec §2.1)
+# Start / goal layout of the swapping tasks (method §2.1)
 # ---------------------------------------------------------------------------------------
 
 #: Column half-width and spacing of the swapping layout, in metres.
@@ -22,7 +22,7 @@ SWAPPING_SPACING = 3.0
 
 
 def swapping_layout(robots: int) -> tuple[Tensor, Tensor]:
-    """Noise-free start and goal slots of the swapping tasks (spec §2.1).
+    """Noise-free start and goal slots of the swapping tasks (method §2.1).
 
     Two columns at x = +3 and x = −3, n/2 robots each, 3 m apart in y and centred on 0.
     Robots 0 … n/2 − 1 fill the right column from bottom to top, robots n/2 … n − 1 the left
@@ -46,7 +46,7 @@ def swapping_layout(robots: int) -> tuple[Tensor, Tensor]:
 
 
 class SwappingTask(Task):
-    """What the two swapping tasks share: starts, goals and the two experts (spec §2.1, §2.4).
+    """What the two swapping tasks share: starts, goals and the two experts (method §2.1, §2.4).
 
     Starts and goals: :func:`swapping_layout` plus independent U[0, 1) noise on every start
     and goal coordinate; velocities start at 0. Goal state x̄_i = [p̄_i, 0, 0].
@@ -54,7 +54,7 @@ class SwappingTask(Task):
     Experts (c1 = 0.8, c2 = 1.0, ε = σ = 0.1, z = p_j − p_i, sum over the graph's non-self
     edges, unweighted):
 
-    * ``release`` (default; the expert that generated the paper's data, spec §2.4)::
+    * ``release`` (default; the expert that generated the paper's data, method §2.4)::
 
           u_i = −c1 (p_i − p̄_i) − c2 v_i + Σ_j w_ij,
           w_ij,k = (z_k / ‖z‖_σ) · (z_k / sqrt(1 + ε‖z‖²))   if ‖z‖ < 2 m, else 0
@@ -91,7 +91,7 @@ class SwappingTask(Task):
         self._goal_slots = goal
 
     def sample_initial(self, batch: int, generator: torch.Generator | None = None) -> tuple[Tensor, Tensor]:
-        """Starts and goals of spec §2.1: the layout slots + U[0, 1) noise per coordinate.
+        """Starts and goals of method §2.1: the layout slots + U[0, 1) noise per coordinate.
 
         Shapes:
             returns ``(state, goal)``, each ``[batch, robots, 4]``; velocities 0
@@ -114,7 +114,7 @@ class SwappingTask(Task):
 
     def goal_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """The experts' spring and damper, ``−c1 (p_i − p̄_i) − c2 v_i``: the gradient of a
-        potential plus velocity damping, the matched head's form (spec §3.1).
+        potential plus velocity damping, the matched head's form (method §3.1).
 
         Shapes:
             state, goal: ``[B, n, 4]`` → ``[B, n, 2]``

@@ -1,4 +1,4 @@
-"""Time-varying swapping (spec §2.2): the swapping task over a disk graph of range l = 2.4 m."""
+"""Time-varying swapping (method §2.2): the swapping task over a disk graph of range l = 2.4 m."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from .swapping import SwappingTask
 
 @register_task("time_varying_swapping")
 class TimeVaryingSwappingTask(DiskGraphTask, SwappingTask):
-    """Swapping with a time-varying communication graph (spec §2.2).
+    """Swapping with a time-varying communication graph (method §2.2).
 
     Starts, goals and the expert variants as :class:`~lemurs.tasks.swapping.SwappingTask`,
     with neighbours recomputed from the current positions at every step:
@@ -27,7 +27,7 @@ class TimeVaryingSwappingTask(DiskGraphTask, SwappingTask):
 
     Edge weights (the weighted adjacency, exposed for weighted graph shifts such as the GNN):
     A_ij(t) = sigmoid(λ (‖p_i − p_j‖ − l/2)) for ‖p_i − p_j‖ < l, λ = 2.0; the self loop
-    gets the formula at distance 0, sigmoid(−λ l/2). **Decision** (spec §2.2): the experts
+    gets the formula at distance 0, sigmoid(−λ l/2). **Decision** (method §2.2): the experts
     sum over neighbours *unweighted*; the weights only describe the graph.
 
     Shapes:

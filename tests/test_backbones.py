@@ -21,7 +21,7 @@ torch.set_num_threads(1)
 ALL = list_backbones()
 FIXED_SIZE = [name for name in ALL if not backbone_class(name).any_team_size]
 ANY_SIZE = [name for name in ALL if backbone_class(name).any_team_size]
-ROLES = [  # (role, in_features, out_features): spec §3
+ROLES = [  # (role, in_features, out_features): method §3
     ("R", 4, 16),
     ("J", 4, 1),
     ("J", 4, 16),

@@ -1,4 +1,4 @@
-"""Datasets, the cache, ``lemurs generate``, windows and the DataModule (spec §2, §4)."""
+"""Datasets, the cache, ``lemurs generate``, windows and the DataModule (method §2, §4)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The three-round distributed controller equals the centralised policy (spec §3)."""
+"""The three-round distributed controller equals the centralised policy (method §3)."""
 
 from __future__ import annotations
 

@@ -110,7 +110,7 @@ def test_metrics_are_reproducible_and_match_a_direct_computation(checkpoint: Pat
         learned = policy.rollout(state, goal, 10)
     assert torch.equal(first.expert, expert)
     assert torch.equal(first.learned, learned)
-    # the metrics written out term by term (spec §4), in float64 Python arithmetic
+    # the metrics written out term by term (method §4), in float64 Python arithmetic
     samples, trials, robots = len(learned) - 1, 3, 8
     learned, expert, goal = learned.double().tolist(), expert.double().tolist(), goal.double().tolist()
     for trial in range(trials):

@@ -1,12 +1,12 @@
-"""Properties of the paper's port-Hamiltonian head (``structure="paper"``, spec §3), for every
-registered backbone and task (the matched structure of spec §3.1: ``tests/test_matched.py``).
+"""Properties of the paper's port-Hamiltonian head (``structure="paper"``, method §3), for every
+registered backbone and task (the matched structure of method §3.1: ``tests/test_matched.py``).
 
-A backbone or task registered later is picked up here automatically (spec §3: J skew, R PSD,
+A backbone or task registered later is picked up here automatically (method §3: J skew, R PSD,
 H ≥ 0, passivity, locality, permutation equivariance, any team size, finite gradients).
 The structural guarantees run for every backbone at its own team size; the properties that
 need one set of weights across team sizes (equivariance, any team size) run for the backbones
 that support it. References are built here, independently of the head's pairwise operators:
-dense J and R assembled block by block from the encodings as spec §3 writes them, and ∇H from
+dense J and R assembled block by block from the encodings as method §3 writes them, and ∇H from
 central differences of ``policy.energy``.
 """
 
@@ -59,7 +59,7 @@ def test_self_attention_parameter_counts():
 
 GYRATOR = torch.tensor([[0.0, 0, 1, 0], [0, 0, 0, 1], [-1, 0, 0, 0], [0, -1, 0, 0]], dtype=torch.float64)
 def reference_operators(policy: PortHamiltonianPolicy, state, goal):
-    """Dense J and R, ``[B, 4n, 4n]`` in float64, assembled block by block from the encodings as spec §3 writes them.
+    """Dense J and R, ``[B, 4n, 4n]`` in float64, assembled block by block from the encodings as method §3 writes them.
 
     R: each (ego e, member m) token gives Z = B Bᵀ (B its 16 R encodings as a 4×4 matrix); the self token adds
     Z to [R]_ee, a neighbour token adds the edge Laplacian [[Z, −Z], [−Z, Z]] on robots (e, m).
@@ -126,7 +126,7 @@ def test_structure_skew_psd_energy_passivity(backbone, task_name, j_form):
         interconnection, dissipation = policy.dense_operators(state, goal)
         reference_j, reference_r = reference_operators(policy, state, goal)
         scale = reference_r.abs().amax(dim=(1, 2)).clamp(min=1.0)
-        # the head's operators are the matrices spec §3 defines
+        # the head's operators are the matrices method §3 defines
         assert torch.allclose(interconnection.double(), reference_j, atol=1e-5 * float(scale.max()))
         assert torch.allclose(dissipation.double(), reference_r, atol=1e-5 * float(scale.max()))
         # J skew, R symmetric PSD (eigenvalues of the dense matrix), for these arbitrary weights

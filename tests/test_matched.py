@@ -1,4 +1,4 @@
-"""The matched port-Hamiltonian structure (spec §3.1), for every registered backbone and task.
+"""The matched port-Hamiltonian structure (method §3.1), for every registered backbone and task.
 
 Backbones and tasks are read from the registries, so a new one is tested here without editing
 a list. Fixed-size backbones (the paper's MLP, GNN, GNNSA) are built for each team size.

@@ -233,7 +233,7 @@ def test_executed_energy_rate_is_the_derivative_of_h_along_v_u(structure: str) -
         rate = executed_energy_rate(policy, state, goal)
     assert torch.allclose(rate[:, 0], difference, rtol=1e-5, atol=1e-8)
     assert (rate[:, 1] >= rate[:, 0].abs()).all()
-    if structure == "matched":  # −vᵀ R_vv v ≤ 0 (spec §3.1)
+    if structure == "matched":  # −vᵀ R_vv v ≤ 0 (method §3.1)
         assert (rate[:, 0] <= 1e-10 * rate[:, 1]).all()
 
 
@@ -258,7 +258,7 @@ def test_policy_energy_rate_along_a_rollout_at_the_matching_samples() -> None:
 
 def test_the_first_euler_step_from_rest_raises_h_by_half_t_squared_u_squared() -> None:
     """Why H rises on the first executed steps although dH/dt ≤ 0: from v = 0 the Euler step keeps
-    p and sets v = T u, so with H = ½‖v‖² + U(p) it adds exactly ½ T² ‖u‖² (spec §3.1), a rise
+    p and sets v = T u, so with H = ½‖v‖² + U(p) it adds exactly ½ T² ‖u‖² (method §3.1), a rise
     that shrinks as T² while dH/dt = −vᵀ R_vv v = 0 there."""
     import lemurs
 

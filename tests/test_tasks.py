@@ -1,4 +1,4 @@
-"""Tasks (spec §1, §2): layouts, graphs, experts against hand-computed values, metrics, errors.
+"""Tasks (method §1, §2): layouts, graphs, experts against hand-computed values, metrics, errors.
 
 Hand numbers were worked out independently with ``math`` from the spec's formulas (the
 derivation is in the comments); none comes from the code under test.
@@ -118,7 +118,7 @@ def test_unknown_task_lists_valid_names():
 
 
 # ---------------------------------------------------------------------------------------
-# Robot model (spec §1)
+# Robot model (method §1)
 # ---------------------------------------------------------------------------------------
 
 
@@ -140,7 +140,7 @@ def test_double_integrator_and_port_hamiltonian_matrices():
 
 
 # ---------------------------------------------------------------------------------------
-# Start / goal layout (spec §2.1)
+# Start / goal layout (method §2.1)
 # ---------------------------------------------------------------------------------------
 
 
@@ -563,7 +563,7 @@ def test_flocking_expert_matches_hand_values(case):
     assert torch.allclose(control[0], torch.tensor(expected), atol=1e-5), control
 
 
-# An independent, loop-based reference of every expert (spec §2), for rollouts.
+# An independent, loop-based reference of every expert (method §2), for rollouts.
 def reference_control(name, variant, state, goal):
     batch, n, _ = state.shape
     out = torch.zeros(batch, n, 2, dtype=torch.float64)
@@ -633,7 +633,7 @@ def test_rollout_matches_loop_reference(name, variant):
 
 
 def test_release_expert_reaches_the_goals():
-    # spec §2.1: mean final error about 0.05 m over 10 s (250 Euler steps) for n = 4 and 8
+    # method §2.1: mean final error about 0.05 m over 10 s (250 Euler steps) for n = 4 and 8
     for name in SWAPPING:
         for n, upper in ((4, 0.07), (8, 0.12)):
             task = create_task(name, robots=n)
@@ -645,7 +645,7 @@ def test_release_expert_reaches_the_goals():
 
 
 def test_paper_expert_falls_short_as_printed():
-    # spec §2.1: robots end about 2.3 m short and come within millimetres of each other
+    # method §2.1: robots end about 2.3 m short and come within millimetres of each other
     task = create_task("fixed_swapping", robots=4, variant="paper")
     state, goal = task.sample_initial(100, torch.Generator().manual_seed(5))
     metrics = demonstration_metrics(task.simulate_expert(state, goal, 250), goal)

@@ -111,7 +111,7 @@ def test_window_loss_is_the_mean_squared_state_error_of_euler_rollouts() -> None
     trajectory = task.simulate_expert(state, goal, steps=4)  # a window of 5 samples
     loss, prediction = window_loss(policy, trajectory, goal)
     assert prediction.shape == trajectory.shape == (5, 3, 4, 4)
-    # spec §4 by hand: explicit Euler steps of the robots' dynamics driven by the policy
+    # method §4 by hand: explicit Euler steps of the robots' dynamics driven by the policy
     current, expected = trajectory[0], []
     for sample in range(1, 5):
         current = current + task.step * policy.vector_field(current, goal)

@@ -1,5 +1,5 @@
-# Flocking (spec §2.3, Olfati-Saber): flock at the origin over a disk graph (range 1.2 m).
+# Flocking (method §2.3, Olfati-Saber): flock at the origin over a disk graph (range 1.2 m).
 # Stack on the base: lemurs fit --config configs/base.yaml --config configs/tasks/flocking.yaml
 data:
   task: flocking
-  variant: release          # the expert that generated the paper's data (spec §2.6); or: paper
+  variant: release          # the expert that generated the paper's data (method §2.6); or: paper

@@ -1,4 +1,4 @@
-"""Closed-loop quality of trained policies against the targets of spec §3.1.
+"""Closed-loop quality of trained policies against the targets of method §3.1.
 
 Every completed run of a sweep (``lemurs sweep SPEC``; e.g. ``configs/sweeps/closed_loop_cpu.yaml``
 for the default recipe, 3 tasks × 3 seeds) is evaluated from its policy (``tuned.ckpt`` where its
@@ -18,7 +18,7 @@ under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` si
 - ``dhdt_nonpositive``: fraction of the sampled executed states (every 5th) at which the
   continuous-time ``dH/dt = ∇H · [v, u]`` is ≤ 0, what the matched head guarantees;
 - ``diverged``: diverged trials over all trials; target 0;
-- ``loss_per_robot``: the test loss per robot (spec §4: the squared state error against the
+- ``loss_per_robot``: the test loss per robot (method §4: the squared state error against the
   expert from the same start, averaged over the 10 s) — how closely the robots follow the
   demonstrations, beside where they end up;
 - ``loss_n_over_train_n``: test loss per robot at n over that at the smallest team size
@@ -47,7 +47,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-#: Final distance of the authors' release's learned flow on fixed swapping (spec §6), per n.
+#: Final distance of the authors' release's learned flow on fixed swapping (method §6), per n.
 RELEASE_FIXED_SWAPPING = {4: 0.069, 12: 0.037, 64: 0.045}
 TARGET_RATIO = 3.0
 TARGET_MIN_DISTANCE_RATIO = 0.5

@@ -1,7 +1,7 @@
 """Where the learned energy rises along what the robots execute: the Euler step against dH/dt.
 
 With the matched head ``dH/dt = −vᵀ R_vv v ≤ 0`` along ``ṗ = v, v̇ = u`` in continuous time
-(spec §3.1); the robots and the evaluation take Euler steps of T = 0.04 s, and an Euler step
+(method §3.1); the robots and the evaluation take Euler steps of T = 0.04 s, and an Euler step
 adds ``O(T²)`` to H (from rest exactly ``½ T² ‖u‖²``: the step keeps ``p`` and sets ``v = T u``).
 For each checkpoint (default the three shipped examples) and team size, the policy is rolled
 out from the evaluation starts (seed ``--seed``) for the same 10 s with the step T divided by

@@ -1,6 +1,6 @@
 """How much of a swapping expert a matched policy can represent: the expert without its pair term.
 
-A matched policy's control is ``u = −∇_p U + (J_vv − R_vv) v`` (spec §3.1): at rest, a potential's
+A matched policy's control is ``u = −∇_p U + (J_vv − R_vv) v`` (method §3.1): at rest, a potential's
 gradient. The swapping experts are a spring and damper to the goal
 (:meth:`~lemurs.tasks.swapping.SwappingTask.goal_control`, of that form) plus a pair term
 (:meth:`~lemurs.tasks.swapping.SwappingTask.pair_control`). The ``paper`` pair term is the

@@ -1,4 +1,4 @@
-"""One training step: the window rollout (Euler, spec §4), the loss, backward and Adam.
+"""One training step: the window rollout (Euler, method §4), the loss, backward and Adam.
 
 Exactly what :meth:`lemurs.training.LemursModule.training_step` computes, timed on batches of
 expert windows (default: 100 and 200 windows of 5 samples, n = 4, self-attention, fixed

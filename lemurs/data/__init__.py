@@ -4,11 +4,11 @@ Lightning-free, so that ``lemurs generate``, ``lemurs cache`` and the tasks do n
 Lightning's import time; the Lightning DataModule over these windows is
 :class:`lemurs.training.DemonstrationDataModule`.
 
-* :mod:`lemurs.data.dataset` — generation (spec §2) and the on-disk cache (config hash,
+* :mod:`lemurs.data.dataset` — generation (method §2) and the on-disk cache (config hash,
   checksum, atomic entries).
 * :mod:`lemurs.data.generate` — ``lemurs generate``; :mod:`lemurs.data.cache` —
   ``lemurs cache list | clear``.
-* :mod:`lemurs.data.windows` — windows cut from the trajectories (spec §4) and the
+* :mod:`lemurs.data.windows` — windows cut from the trajectories (method §4) and the
   paper's resampled training stream.
 """
 

@@ -1,4 +1,4 @@
-"""Demonstration datasets: the expert's rollouts (spec §2) and their on-disk cache.
+"""Demonstration datasets: the expert's rollouts (method §2) and their on-disk cache.
 
 * :func:`generate_dataset` simulates the expert of a task from ``trajectories`` training
   starts and as many evaluation starts, or reuses a cached copy.

@@ -1,4 +1,4 @@
-"""Training windows cut from demonstrations (spec §4), Lightning-free.
+"""Training windows cut from demonstrations (method §4), Lightning-free.
 
 Batches are time first: ``{"trajectory": [window, batch, robots, 4], "goal": [batch, robots, 4]}``.
 """
@@ -16,7 +16,7 @@ __all__ = ["FixedBatches", "MixedWindows", "ResampledWindows", "gather_windows",
 def window_starts(samples: int, window: int, stride: int) -> Tensor:
     """Start samples of the windows cut from one trajectory of ``samples`` samples.
 
-    ``stride == window`` gives non-overlapping windows (spec §4: the transition between two
+    ``stride == window`` gives non-overlapping windows (method §4: the transition between two
     windows is never trained on); ``stride < window`` overlaps them and includes it.
     """
     if window > samples:
@@ -42,7 +42,7 @@ class ResampledWindows(torch.utils.data.IterableDataset):
     """Endless stream of training batches: a new random batch every ``resample_every`` steps.
 
     The same batch (the same tensors) is yielded ``resample_every`` times in a row, then a
-    fresh one is drawn — the paper's protocol (spec §4). Windows of a batch are drawn
+    fresh one is drawn — the paper's protocol (method §4). Windows of a batch are drawn
     without replacement (with replacement only if ``batch_size`` exceeds the windows).
     """
 

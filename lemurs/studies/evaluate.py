@@ -1,4 +1,4 @@
-"""``lemurs evaluate``: closed-loop evaluation of a checkpoint over team sizes (spec §4).
+"""``lemurs evaluate``: closed-loop evaluation of a checkpoint over team sizes (method §4).
 
 For every team size ``n`` the learned policy and the task's expert are rolled out from the
 same evaluation starts (``task.with_robots(n).sample_evaluation_initial(trials, generator)``)
@@ -167,7 +167,7 @@ def expert_rollouts(task: Task, trials: int, steps: int, seed: int) -> tuple[Ten
 
     A start whose expert trajectory is not finite (two robots exactly coincident) is
     redrawn by the dataset generator's policy (:func:`lemurs.tasks.redraw.finite_expert_rollouts`,
-    spec §2.4): a bounded number of rounds, then a clear error.
+    method §2.4): a bounded number of rounds, then a clear error.
 
     Shapes:
         output: state, goal ``[trials, n, 4]``; expert ``[steps + 1, trials, n, 4]``

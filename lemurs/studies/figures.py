@@ -147,7 +147,7 @@ def plot_energy(
     Left: ``H_θ(x(t)) / H_θ(x(0))``, mean over trials with the min–max band (log scale).
     Right (when ``matching`` is given): the matching-condition residual
     ``‖[(J − R)∇H]_p − v‖`` averaged over robots and trials — where it is zero the executed
-    dynamics follow the passive desired flow (spec §3).
+    dynamics follow the passive desired flow (method §3).
 
     Shapes:
         times: ``[samples]``; energy[n]: ``[samples, trials]``; matching[n]: ``(times [S], residual [S, trials, robots])``

@@ -113,7 +113,7 @@ def _residual(r: TeamRollouts) -> Tensor:
 METRIC_TABLE: list[Metric] = [
     Metric(
         "loss_per_robot",
-        "test loss / n: (1/K) Σ_{r=1..K} Σ_i ‖x_i(rT) − x̄_i(rT)‖² / n, learned vs expert (spec §4)",
+        "test loss / n: (1/K) Σ_{r=1..K} Σ_i ‖x_i(rT) − x̄_i(rT)‖² / n, learned vs expert (method §4)",
         lambda r: r.where_finite(trajectory_loss(r.learned, r.expert, per_robot=True)),
         "loss / n",
         aggregated=True,

@@ -1,4 +1,4 @@
-"""Metrics of closed-loop rollouts: learned policy against expert (spec §4, "Evaluation").
+"""Metrics of closed-loop rollouts: learned policy against expert (method §4, "Evaluation").
 
 Every function works on a batch of trials at once, time first, and returns one value per
 trial; :func:`summarise` turns those into mean ± std. Nothing here is O(n²) in memory over a
@@ -127,7 +127,7 @@ def energy_nonincreasing_fraction(energy: Tensor, tolerance: float = DEFAULT_ENE
     Step ``t → t + 1`` counts as non-increasing when ``H(t+1) − H(t) ≤ tolerance · |H(t)|``
     (a relative allowance for float32 round-off; 0 demands exact monotonicity). With the
     matched head the executed loop is the passive flow, ``dH/dt = −vᵀ R_vv v ≤ 0`` in continuous
-    time, and only the Euler step can make H rise (spec §3.1); with the paper's head
+    time, and only the Euler step can make H rise (method §3.1); with the paper's head
     ``dH/dt ≤ 0`` holds along the desired flow only, and the matching residual lets H rise
     along what the robots execute, which this shows.
     A non-finite energy counts as an increase.
@@ -221,7 +221,7 @@ def policy_matching_error(
 
     Evaluated at every ``stride``-th sample and at the last one (each evaluation needs ∇H,
     as much work as a rollout step). Zero where the executed dynamics ``ṗ = v, v̇ = u``
-    equal the passive desired flow (spec §3). Non-finite states give NaN. By default one
+    equal the passive desired flow (method §3). Non-finite states give NaN. By default one
     sample (all trials) per call, as in the rollout: a chunk of samples is padded to its most
     crowded neighbourhood, and the attention's cost grows with the square of that size.
 
@@ -239,7 +239,7 @@ def executed_energy_rate(policy: Any, state: Tensor, goal: Tensor) -> Tensor:
     """``dH_θ/dt = ∇H_θ · ẋ`` along what the robots execute, ``ẋ = [v, u]``, and its scale
     ``Σ_i |∂H_θ/∂x_i · ẋ_i|`` (the size of the terms that cancel), per team.
 
-    With the matched head this is ``−vᵀ R_vv v ≤ 0`` (spec §3.1) in continuous time; with the
+    With the matched head this is ``−vᵀ R_vv v ≤ 0`` (method §3.1) in continuous time; with the
     paper's head the matching residual makes it any sign.
 
     Shapes:

@@ -1,4 +1,4 @@
-"""The scalability study (paper Fig. 3, right; spec §4): every run of a sweep evaluated on
+"""The scalability study (paper Fig. 3, right; method §4): every run of a sweep evaluated on
 n ∈ {4, 8, 16, 32, 64}, test loss / n as mean ± std over seeds, per training team size.
 
 ``lemurs evaluate --scalability SWEEP_DIR`` (or :func:`scalability`) reads the sweep index

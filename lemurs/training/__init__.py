@@ -1,7 +1,7 @@
 """The training room: Lightning, the run directory and ``lemurs fit | validate | test``.
 
 * :mod:`~lemurs.training.module` — :class:`LemursModule`, a policy trained on demonstration
-  windows (spec §4); :mod:`~lemurs.training.closed_loop` — its closed-loop validation and
+  windows (method §4); :mod:`~lemurs.training.closed_loop` — its closed-loop validation and
   expert relabelling; :mod:`~lemurs.training.datamodule` — :class:`DemonstrationDataModule`,
   the windows of :mod:`lemurs.data` for Lightning.
 * :mod:`~lemurs.training.run_directory`, :mod:`~lemurs.training.resume`,

@@ -1,4 +1,4 @@
-"""Training aimed at the closed loop (spec §3.1, §4): what the robots do over the 10 s.
+"""Training aimed at the closed loop (method §3.1, §4): what the robots do over the 10 s.
 
 * :func:`closed_loop_distance` rolls a policy out under what the robots execute
   (``ṗ = v, v̇ = u``) from seeded evaluation starts and returns the final distance to the
@@ -67,7 +67,7 @@ def closed_loop_scores(
     The policy is rolled out with ``robots`` robots for ``steps`` steps (default the task's
     ``K``, 10 s) under ``torch.no_grad`` from ``task.sample_evaluation_initial`` with a
     generator seeded by ``seed`` (the starts ``lemurs evaluate`` uses for the same seed); the
-    loss is :func:`~lemurs.tasks.distances.trajectory_loss` (spec §4) against
+    loss is :func:`~lemurs.tasks.distances.trajectory_loss` (method §4) against
     ``task.simulate_expert`` from those starts.
 
     Shapes:

@@ -1,4 +1,4 @@
-"""The Lightning DataModule over a task's demonstration windows (spec §4).
+"""The Lightning DataModule over a task's demonstration windows (method §4).
 
 It cuts the trajectories of :func:`lemurs.data.generate_dataset` into windows and serves the
 paper's protocol: a new random batch of windows every ``resample_every`` steps, and a fixed,
@@ -24,7 +24,7 @@ __all__ = ["DemonstrationDataModule"]
 
 
 class DemonstrationDataModule(pl.LightningDataModule):
-    """Windows of a task's demonstrations for Lightning (spec §4).
+    """Windows of a task's demonstrations for Lightning (method §4).
 
     Args:
         task, robots, variant, trajectories, samples, step, data_seed: the dataset

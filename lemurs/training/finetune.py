@@ -1,4 +1,4 @@
-"""``lemurs finetune``: a trained policy tuned on its own 10 s closed loop (spec §3.1, §4).
+"""``lemurs finetune``: a trained policy tuned on its own 10 s closed loop (method §3.1, §4).
 
 Imitation fits windows of the demonstrations, so a policy that follows the expert well ends
 where the expert ends: on fixed swapping at n = 64 the expert is still 0.33 m from the goals

@@ -1,6 +1,6 @@
-"""The LightningModule: a port-Hamiltonian policy trained on demonstration windows (spec §4).
+"""The LightningModule: a port-Hamiltonian policy trained on demonstration windows (method §4).
 
-:class:`LemursModule` holds the policy (``self.policy``), the loss of spec §4 (``model.loss``,
+:class:`LemursModule` holds the policy (``self.policy``), the loss of method §4 (``model.loss``,
 :mod:`lemurs.losses`; :func:`~lemurs.losses.window_loss` for validation), Adam, the
 closed-loop validation and expert relabelling (:mod:`lemurs.training.closed_loop`), and
 raises :class:`~lemurs.training.errors.TrainingDiverged` at the first non-finite loss,
@@ -32,13 +32,13 @@ CLOSED_LOOP_SEED = 7919
 
 
 class LemursModule(pl.LightningModule):
-    """A port-Hamiltonian policy trained on demonstration windows (spec §4).
+    """A port-Hamiltonian policy trained on demonstration windows (method §4).
 
     Args:
         backbone: registered backbone name (``lemurs list``).
         backbone_options: extra keyword arguments of the backbone.
-        structure: ``"matched"`` (the executed closed loop is port-Hamiltonian, spec §3.1) or
-            ``"paper"`` (the paper's head, spec §3).
+        structure: ``"matched"`` (the executed closed loop is port-Hamiltonian, method §3.1) or
+            ``"paper"`` (the paper's head, method §3).
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
         token_scale: squash the backbones' input tokens to at most this length (``None``: off).
@@ -82,7 +82,7 @@ class LemursModule(pl.LightningModule):
     enough for :func:`lemurs.checkpoints.load_policy`.
 
     Logged: ``train_loss`` every step; ``val_loss`` and ``val_loss_per_robot`` (the loss
-    divided by n, spec §4's normalisation) averaged over the validation windows; ``test_loss``
+    divided by n, method §4's normalisation) averaged over the validation windows; ``test_loss``
     and ``test_loss_per_robot`` likewise. A non-finite loss, rollout state or gradient raises
     :class:`TrainingDiverged` naming the step (on every process at once under DDP).
 

@@ -1,4 +1,4 @@
-"""The closed-loop tuning stage of ``lemurs fit`` (``tuning.steps > 0``), spec §3.1, §4.
+"""The closed-loop tuning stage of ``lemurs fit`` (``tuning.steps > 0``), method §3.1, §4.
 
 A recipe can end with :func:`lemurs.training.finetune.finetune` run on the run's own
 ``checkpoints/best.ckpt`` once imitation has finished: the policy is rolled out for the whole
