@@ -7,6 +7,8 @@ stays fast.
 
 from __future__ import annotations
 
+import atexit
+import gc
 import importlib
 import os
 import sys
@@ -51,7 +53,26 @@ def _usage() -> str:
     return "\n".join(lines)
 
 
+def _exit_quickly() -> None:
+    """Leave the objects alive at exit to the operating system: the interpreter's last garbage
+    collection over torch's and Lightning's half a million objects costs seconds (measured 9 s
+    against 1.2 s on a loaded 2-core machine). Registered first, so it runs after every other
+    exit handler."""
+    global _EXIT_REGISTERED
+    if not _EXIT_REGISTERED:
+        atexit.register(gc.freeze)
+        _EXIT_REGISTERED = True
+
+
+_EXIT_REGISTERED = False
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """``lemurs VERB ARGS``: the verb's exit code; a verb stopped by SIGTERM or Ctrl-C
+    (:mod:`lemurs.stopping`) exits with 128 + the signal's number."""
+    from lemurs import stopping
+
+    _exit_quickly()
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in {"-h", "--help", "help"}:
         print(_usage())
@@ -62,11 +83,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     target, _ = VERBS[verb]
     module_name, function_name = target.split(":")
-    function = getattr(importlib.import_module(module_name), function_name)
     if module_name == "lemurs.training":
         rest = [verb, *rest]  # LightningCLI takes the subcommand itself
     try:
-        code = function(rest)
+        with stopping.stop_on_signals():
+            function = getattr(importlib.import_module(module_name), function_name)
+            code = function(rest)
+    except stopping.RunStopped as stopped:
+        print(f"lemurs {verb}: {stopped}", file=sys.stderr)
+        return stopped.exit_code
     except BrokenPipeError:  # e.g. `lemurs sweep SPEC --dry-run | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0

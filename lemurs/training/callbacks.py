@@ -12,6 +12,7 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import SaveConfigCallback
 from lightning.pytorch.loggers import WandbLogger
 
+from lemurs import stopping
 from lemurs.training.errors import TrainingDiverged
 from lemurs.training.loggers import wandb_run_id
 from lemurs.training.module import LemursModule
@@ -43,7 +44,11 @@ class RunRecorder(Callback):
       sees the last weights as well);
     * the accumulated wall time and the wandb run id (kept across a resume through the
       callback's checkpoint state), and ``checkpoint["lemurs_run"]`` — the run's metadata
-      (data config, seeds, run directory) for ``lemurs validate`` / ``test``.
+      (data config, seeds, run directory) for ``lemurs validate`` / ``test``;
+    * a stop asked for (SIGTERM, Ctrl-C: :mod:`lemurs.stopping`) during a training step whose
+      predecessor took less than :data:`~lemurs.stopping.STEP_GRACE_S` lets the step finish,
+      saves ``last.ckpt`` at it and stops there; anywhere else the stop is immediate and
+      ``last.ckpt`` stays at its last save.
     """
 
     def __init__(self, metadata: Mapping[str, Any] | None = None, last_checkpoint: str | None = None) -> None:
@@ -53,6 +58,9 @@ class RunRecorder(Callback):
         self.previous_wall_time = 0.0
         self.wandb_id: str | None = None
         self._started: float | None = None
+        self._step_began: float | None = None
+        self._step_seconds: float | None = None  # the last training step of this process
+        self._holding = False
 
     # -- persisted state -------------------------------------------------------------
     def wall_time(self) -> float:
@@ -94,11 +102,29 @@ class RunRecorder(Callback):
         for logger in trainer.loggers:
             logger.log_metrics({"untrained_val_loss": value}, step=0)
 
+    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int) -> None:
+        self._step_began = time.perf_counter()
+        if stopping.active() and self._step_seconds is not None and self._step_seconds < stopping.STEP_GRACE_S:
+            stopping.hold()  # a short step finishes and is saved before the stop
+            self._holding = True
+
     def on_train_batch_end(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
     ) -> None:
+        if self._step_began is not None:
+            self._step_seconds = time.perf_counter() - self._step_began
+        if self._holding:
+            self._holding = False
+            if stopping.release() and self.last_checkpoint is not None:
+                trainer.save_checkpoint(self.last_checkpoint, weights_only=False)
+            stopping.raise_if_pending()
         if trainer.max_steps is not None and 0 < trainer.max_steps <= trainer.global_step:
             trainer.should_stop = True  # validate once more at the last step
+
+    def on_exception(self, trainer: pl.Trainer, pl_module: pl.LightningModule, exception: BaseException) -> None:
+        if self._holding:
+            self._holding = False
+            stopping.release()
 
     def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if self.last_checkpoint is None:

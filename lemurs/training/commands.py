@@ -14,11 +14,14 @@ from typing import Any, Mapping, Sequence
 
 from jsonargparse import ArgumentError
 
+from lemurs import stopping
+from lemurs.stopping import RunStopped
 from lemurs.training.errors import ConfigError, TrainingDiverged
 from lemurs.training.finetune import FinetuneError
 from lemurs.training.fit_help import explain_parse_error, parser_options
 from lemurs.training.lightning_cli import LemursCLI
 from lemurs.training.resume import RunAlreadyFinished
+from lemurs.training.run_directory import CHECKPOINT_DIR, LAST_CHECKPOINT, checkpoint_step
 
 __all__ = ["SUBCOMMANDS", "cli_main", "fit", "run"]
 
@@ -51,7 +54,7 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
         subcommand = arguments[0] if isinstance(arguments, list) and arguments else None
         options = parser_options(parser, subcommand) if parser is not None else []
         raise ConfigError(explain_parse_error(str(error), options)) from None
-    except Exception as error:
+    except (Exception, RunStopped) as error:
         return cli, error
     finally:
         if hasattr(cli, "_exported_environment"):
@@ -94,12 +97,39 @@ def fit(argv_or_config: Any, *, raise_on_failure: bool = True, datamodule_class:
     assert cli.summary is not None
     return cli.summary
 
+def _kept_on_stop(cli: LemursCLI, prog: str) -> str:
+    """What a stopped run kept, and how to resume it."""
+    run = cli.run_directory
+    if run is None:
+        return ""
+    step = getattr(getattr(cli, "trainer", None), "global_step", None)
+    where = f" at step {step}" if step is not None else ""
+    last = run.path / CHECKPOINT_DIR / f"{LAST_CHECKPOINT}.ckpt"
+    if prog != "lemurs fit":
+        return f"{where}; the record so far kept in {run.path}"
+    if not last.is_file():
+        return f"{where} before the first checkpoint; metrics and config kept in {run.path}"
+    try:
+        saved = f" (step {checkpoint_step(last)})"
+    except ConfigError:
+        saved = ""
+    return (
+        f"{where}; checkpoints/last.ckpt{saved}, metrics and config kept in {run.path}; the same command with "
+        f"--ckpt_path last --run_name {run.path.name} --run_root {run.path.parent} resumes it"
+    )
+
+
 def cli_main(argv: Sequence[str] | None = None) -> int:
-    """``lemurs fit|validate|test ARGS``: the exit code (0 done, 1 failed, 2 bad config)."""
+    """``lemurs fit|validate|test ARGS``: the exit code (0 done, 1 failed, 2 bad config, 128 + the
+    signal's number when SIGTERM or Ctrl-C stopped it: :mod:`lemurs.stopping`)."""
     arguments = list(sys.argv[1:] if argv is None else argv)
     prog = f"lemurs {arguments[0]}" if arguments and arguments[0] in SUBCOMMANDS else "lemurs"
     try:
-        cli, error = _start(arguments, None)
+        with stopping.stop_on_signals():
+            cli, error = _start(arguments, None)
+    except RunStopped as stopped:  # before the run had a directory (parsing, checks)
+        print(f"{prog}: {stopped}", file=sys.stderr)
+        return stopped.exit_code
     except ConfigError as config_error:
         print(f"{prog}: error: {config_error} (see '{prog} --help')", file=sys.stderr)
         return 2
@@ -108,6 +138,9 @@ def cli_main(argv: Sequence[str] | None = None) -> int:
     if isinstance(error, RunAlreadyFinished):
         print(f"{prog}: {error}", file=sys.stderr)
         return 0
+    if isinstance(error, RunStopped):
+        print(f"{prog}: {error}{_kept_on_stop(cli, prog)}", file=sys.stderr)
+        return error.exit_code
     if isinstance(error, ConfigError):
         print(f"{prog}: error: {error}", file=sys.stderr)
         return 2

@@ -23,6 +23,7 @@ from jsonargparse.typing import PositiveInt
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.loggers import Logger
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 from lemurs.backbones import BACKBONES
@@ -49,7 +50,9 @@ from lemurs.training.run_directory import (
     resolve_fit_run,
     run_directory_of,
 )
+from lemurs.training.startup import THREADS_HELP, announce_start
 from lemurs.training.summary import write_fit_summary, write_results
+from lemurs.training.trainer_options import check_trainer_options
 from lemurs.training.tuning_stage import ClosedLoopTuning, check_tuning, tune_run
 
 __all__ = ["BEST_BY", "LINKED_DATA_KEYS", "LemursCLI"]
@@ -86,7 +89,9 @@ class LemursCLI(LightningCLI):
             datamodule_class=datamodule_class or DemonstrationDataModule,
             save_config_callback=RunConfigCallback,
             parser_class=LemursArgumentParser,
-            trainer_defaults={"inference_mode": False},
+            # no sanity check: the untrained validation loss is recorded instead, and the closed-loop
+            # validation it would run first costs minutes before the first training step
+            trainer_defaults={"inference_mode": False, "num_sanity_val_steps": 0},
             seed_everything_default=0,
             parser_kwargs={**no_exit, "fit": dict(no_exit), "validate": dict(no_exit), "test": dict(no_exit)},
             args=args,
@@ -120,6 +125,7 @@ class LemursCLI(LightningCLI):
         parser.add_argument(
             "--checkpoint_every", type=PositiveInt, default=100, help="training steps between saves of last.ckpt"
         )
+        parser.add_argument("--threads", type=Optional[PositiveInt], default=None, help=THREADS_HELP)
         parser.add_argument(
             "--best_by",
             type=Literal["closed_loop", "closed_loop_tracking", "val_loss"],
@@ -155,6 +161,7 @@ class LemursCLI(LightningCLI):
         else:
             config = self._prepare_evaluation(subcommand, config)
         self.config[subcommand] = config
+        announce_start(config, subcommand, rank_zero_only.rank == 0)  # its threads; what it compiles
         super()._set_seed()
 
     def _validate(self, config: Namespace) -> None:
@@ -166,6 +173,7 @@ class LemursCLI(LightningCLI):
         except UnknownNameError as error:
             raise ConfigError(str(error)) from None
         model.task = data.task
+        check_trainer_options(config.trainer)
         if config.trainer.get("inference_mode"):
             raise ConfigError(
                 "trainer.inference_mode must be false: the port-Hamiltonian head needs autograd for ∇H "
@@ -435,7 +443,10 @@ class LemursCLI(LightningCLI):
         trainer_config["callbacks"] = list(user_callbacks) + callbacks
         trainer_config.update(kwargs)
         extra = [self._get(self.config_init, c) for c in self._parser(subcommand).callback_keys]
-        return self._instantiate_trainer(trainer_config, extra)
+        try:
+            return self._instantiate_trainer(trainer_config, extra)
+        except (MisconfigurationException, ValueError) as error:  # a Trainer option Lightning rejects
+            raise ConfigError(f"the trainer config is invalid: {' '.join(str(error).split())}") from None
 
     @staticmethod
     def _stored_wandb_id(checkpoint: Path) -> str | None:

@@ -15,6 +15,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 
 from lemurs.files import atomic_write_text
 from lemurs.numbers import finite_or_none
+from lemurs.stopping import RunStopped
 from lemurs.training.callbacks import RunRecorder
 from lemurs.training.module import LemursModule
 from lemurs.training.resume import keep_recorded
@@ -43,9 +44,12 @@ SUMMARY_KEYS = (
 
 
 def error_message(error: BaseException | None, interrupted: bool) -> str | None:
-    """``"interrupted"`` for Ctrl-C (or the exit Lightning turns it into), else ``"Type: message"``."""
+    """``"stopped by SIGTERM"`` (or SIGINT) for a command asked to stop (:mod:`lemurs.stopping`),
+    ``"interrupted"`` for Ctrl-C (or the exit Lightning turns it into), else ``"Type: message"``."""
     if error is None:
         return None
+    if isinstance(error, RunStopped):
+        return str(error)
     if isinstance(error, KeyboardInterrupt) or (isinstance(error, SystemExit) and interrupted):
         return "interrupted"
     return f"{type(error).__name__}: {error}"

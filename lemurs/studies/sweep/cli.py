@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Sequence
 
+from lemurs.stopping import exit_code
 from lemurs.studies.sweep.errors import SweepError, SweepSpecError
 from lemurs.studies.sweep.index import STATUSES
 from lemurs.studies.sweep.runner import run_sweep
@@ -35,8 +37,8 @@ def build_parser() -> VerbParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``lemurs sweep``: exit 0 when every run completed, 1 when some failed or the sweep was
-    interrupted (130 for Ctrl-C), 2 for a bad spec or launcher."""
+    """``lemurs sweep``: exit 0 when every run completed, 1 when some failed, 2 for a bad spec or
+    launcher, 128 + the signal's number when SIGTERM (143) or Ctrl-C (130) stopped it."""
     args, code = parse_or_exit_code(build_parser(), argv)
     if code is not None:
         return code
@@ -69,7 +71,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         + f"; index: {result.sweep_dir / 'index.json'}"
     )
     if result.interrupted:
-        return 130
+        return exit_code(result.stopped_by or signal.SIGINT)
     return 1 if counts.get("failed") or counts.get("interrupted") else 0
 
 

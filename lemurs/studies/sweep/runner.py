@@ -6,7 +6,6 @@ import contextlib
 import fnmatch
 import os
 import shlex
-import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -15,6 +14,7 @@ from typing import Any, Mapping, Sequence
 
 import yaml
 
+from lemurs import stopping
 from lemurs.files import atomic_write_text
 from lemurs.studies.sweep.actions import (
     STARTING_ACTIONS,
@@ -46,6 +46,7 @@ class SweepResult:
     dry_run: bool = False
     interrupted: bool = False
     exported: Path | None = None
+    stopped_by: int | None = None  # the signal that stopped the sweep (SIGTERM, SIGINT), if one did
 
     @property
     def counts(self) -> dict[str, int]:
@@ -241,63 +242,49 @@ def _execute(
         display.write(f"{skipped} run(s) already completed: skipped")
 
     # SIGTERM stops the sweep like Ctrl-C (children are stopped, the index says which).
-    previous_handler = None
-    if _in_main_thread():
-        previous_handler = signal.signal(signal.SIGTERM, _raise_keyboard_interrupt)
-    interrupted = False
-    try:
-        waiting = list(queue)
-        running: dict[str, float] = {}
-        done = 0
-        while engine is not None and (waiting or running):
-            while waiting and engine.capacity > 0:
-                entry = waiting.pop(0)
-                _start(entry, actions[entry["name"]], engine, runs_dir)
-                running[entry["name"]] = time.monotonic()
-                write_index(sweep_dir, index)
-                display.update(False, _counts(entries))
-            for name, code in engine.poll(poll_interval):
-                entry = by_name[name]
-                _finish(entry, code, time.monotonic() - running.pop(name))
-                done += 1
-                write_index(sweep_dir, index)
-                display.update(True, _counts(entries))
-                display.write(f"{_finished_line(done, len(queue), entry)} | {display.status(_counts(entries))}")
-    except KeyboardInterrupt:
-        interrupted = True
-        stopped = engine.stop_all() if engine is not None else []
-        for name in stopped:
-            by_name[name].update(
-                status="interrupted", finished=now(), error="stopped by an interrupt of the sweep; run the sweep again to resume it"
+    interrupted, stopped_by = False, None  # stopped_by: the signal, when one stopped it
+    with stopping.stop_on_signals():
+        try:
+            waiting = list(queue)
+            running: dict[str, float] = {}
+            done = 0
+            while engine is not None and (waiting or running):
+                while waiting and engine.capacity > 0:
+                    entry = waiting.pop(0)
+                    _start(entry, actions[entry["name"]], engine, runs_dir)
+                    running[entry["name"]] = time.monotonic()
+                    write_index(sweep_dir, index)
+                    display.update(False, _counts(entries))
+                for name, code in engine.poll(poll_interval):
+                    entry = by_name[name]
+                    _finish(entry, code, time.monotonic() - running.pop(name))
+                    done += 1
+                    write_index(sweep_dir, index)
+                    display.update(True, _counts(entries))
+                    display.write(f"{_finished_line(done, len(queue), entry)} | {display.status(_counts(entries))}")
+        except (KeyboardInterrupt, stopping.RunStopped) as caught:
+            interrupted, stopped_by = True, getattr(caught, "signum", None)
+            stopped = engine.stop_all() if engine is not None else []
+            for name in stopped:
+                by_name[name].update(
+                    status="interrupted", finished=now(), error="stopped by an interrupt of the sweep; run the sweep again to resume it"
+                )
+            display.write(
+                f"sweep interrupted: stopped {len(stopped)} run(s) ({', '.join(stopped) or 'none'}); "
+                "run the same command again to resume"
             )
-        display.write(
-            f"sweep interrupted: stopped {len(stopped)} run(s) ({', '.join(stopped) or 'none'}); "
-            "run the same command again to resume"
-        )
-    finally:
-        if engine is not None:
-            engine.close()
-        write_index(sweep_dir, index)
-        display.close()
-        if previous_handler is not None:
-            signal.signal(signal.SIGTERM, previous_handler)
+        finally:
+            if engine is not None:
+                engine.close()
+            write_index(sweep_dir, index)
+            display.close()
     failed = [entry for entry in entries if entry["status"] == "failed"]
     if progress and failed:
         print(f"{len(failed)} failed run(s):", file=sys.stderr)
         for entry in failed:
             reason = (entry.get("error") or "").strip().splitlines()
             print(f"  {entry['name']}: {reason[-1] if reason else 'failed'} (log: {entry['log']})", file=sys.stderr)
-    return SweepResult(sweep_dir=sweep_dir, runs=entries, interrupted=interrupted)
-
-
-def _in_main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
-
-
-def _raise_keyboard_interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt(f"signal {signum}")
+    return SweepResult(sweep_dir=sweep_dir, runs=entries, interrupted=interrupted, stopped_by=stopped_by)
 
 
 def _counts(entries: list[dict[str, Any]]) -> dict[str, int]:
