@@ -107,6 +107,10 @@ class RobotController:
             j_encoding = policy.j_encoder(rj)
             general = policy.j_form == "general"
             self.z_j = policy.interconnection_block(j_encoding)[0] if general else j_encoding[0]
+            bound = policy.velocity_bound(rj)  # force_scale: the same scaling as the centralised head
+            if bound is not None:
+                self.z_r = self.z_r * bound[0, :, None, None]
+                self.z_j = self.z_j * (bound[0, :, None, None] if general else bound[0, :, None])
         self.order = order
         self.own_energy_gradient = energy_gradient[0]
         outgoing = {}

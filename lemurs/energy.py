@@ -114,6 +114,16 @@ def matched_energy_tokens(
     return EnergyTokens(tokens.with_features(features), quadratic, mask & ~anchored, kinetic, slot_weight, own_offset)
 
 
+def bounded_square(features: Tensor, scale: float | None) -> Tensor:
+    """``q²`` (``scale`` ``None``), else ``2c² (sqrt(1 + q²/c²) − 1)`` elementwise: ``q²`` for
+    ``|q| ≪ c``, ``2c|q|`` for ``|q| ≫ c``, so its slope ``2q / sqrt(1 + q²/c²)`` is below ``2c``
+    (``force_scale`` of :class:`~lemurs.head.PortHamiltonianPolicy`). Non-negative, zero with
+    zero slope at ``q = 0``."""
+    if scale is None:
+        return features.pow(2)
+    return 2.0 * scale**2 * (torch.sqrt(1.0 + (features / scale).pow(2)) - 1.0)
+
+
 def squash_tokens(features: Tensor, scale: float) -> Tensor:
     """``X / sqrt(1 + ‖X‖²/c²)`` per token (``[N, S, F]``): direction kept, norm below ``c``
     (``token_scale`` of :class:`~lemurs.head.PortHamiltonianPolicy`)."""

@@ -277,6 +277,16 @@ class Task:
         """The expert's control. Shapes: ``[B, n, 4], [B, n, 4] → [B, n, 2]``."""
         raise NotImplementedError
 
+    def reference_control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """The task's no-interaction reference: the expert with its interaction terms removed,
+        what robots that ignore each other would do. The interaction ratio of an evaluation
+        (method §4) compares a policy's tracking of the expert with this controller's.
+
+        Shapes:
+            state, goal: ``[B, n, 4]`` → ``[B, n, 2]``
+        """
+        raise NotImplementedError(f"task {self.name!r} declares no reference_control")
+
     def _check_state(self, state: Tensor, what: str = "state") -> None:
         if state.dim() != 3 or state.shape[-1] != STATE_DIM:
             raise ValueError(f"{self.name}: {what} must be [batch, robots, 4], got {list(state.shape)}")

@@ -56,6 +56,27 @@ def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, inc
     return loss / learned.shape[2] if per_robot else loss
 
 
+def tracking_error(trajectory: Tensor, expert: Tensor) -> Tensor:
+    """How far a rollout's robots are from the expert's over the horizon, per trial (method §4):
+    ``(1/(K n)) Σ_{r=1}^{K} Σ_i ‖p_i(rT) − p̄ᵉ_i(rT)‖`` with ``pᵉ`` the expert's positions from
+    the same start (the start itself, shared, is left out as in :func:`trajectory_loss`).
+
+    Divided by the same quantity for the task's no-interaction reference it is the
+    *interaction ratio* of an evaluation.
+
+    Shapes:
+        trajectory, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
+    """
+    if trajectory.dim() != 4 or trajectory.shape[-1] != STATE_DIM:
+        raise ValueError(f"trajectory must be [samples, trials, robots, 4], got {list(trajectory.shape)}")
+    if expert.shape != trajectory.shape:
+        raise ValueError(f"expert must have the trajectory's shape {list(trajectory.shape)}, got {list(expert.shape)}")
+    if trajectory.shape[0] < 2:
+        raise ValueError("tracking_error needs at least one step after the start (samples >= 2)")
+    distance = torch.linalg.vector_norm(trajectory[1:, ..., :2] - expert[1:, ..., :2], dim=-1)
+    return distance.mean(dim=(0, 2))
+
+
 def final_goal_distance(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     """Distance of every robot's final position to its goal position, mean and max over robots.
 

@@ -139,6 +139,17 @@ class FlockingTask(DiskGraphTask):
         state[..., :2] = self.evaluation_start_std * torch.randn(batch, self.num_robots, 2, generator=generator)
         return state, torch.zeros(batch, self.num_robots, 4)
 
+    def reference_control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """The no-interaction reference: the law's navigational term alone,
+        ``−c1 (p_i − p̄_i) − c2 (v_i − v̄_i)`` (no neighbour terms).
+
+        Shapes:
+            state, goal: ``[B, n, 4]`` → ``[B, n, 2]``
+        """
+        self._check_state(state)
+        self._check_state(goal, "goal")
+        return -self.position_gain * (state[..., :2] - goal[..., :2]) - self.velocity_gain * (state[..., 2:] - goal[..., 2:])
+
     def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """Olfati-Saber's law (class docstring), summed over the non-self disk edges.
 
@@ -154,7 +165,7 @@ class FlockingTask(DiskGraphTask):
         self._check_state(state)
         batch, robots, _ = state.shape
         position, velocity = state[..., :2], state[..., 2:]
-        control = -self.position_gain * (position - goal[..., :2]) - self.velocity_gain * (velocity - goal[..., 2:])
+        control = self.reference_control(state, goal)
         first, second, _ = disk_pairs(
             position, self.communication_range, both_directions=False, self_loops=False, sort=False
         )

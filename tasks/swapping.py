@@ -156,6 +156,10 @@ class SwappingTask(Task):
             interaction.index_add_(0, second, -term)
         return interaction.reshape(batch, robots, 2)
 
+    def reference_control(self, state: Tensor, goal: Tensor) -> Tensor:
+        """The no-interaction reference: the expert without its pair term, :meth:`goal_control`."""
+        return self.goal_control(state, goal)
+
     def expert_control(self, state: Tensor, goal: Tensor) -> Tensor:
         """The ``release`` or ``paper`` swapping expert: :meth:`goal_control` + :meth:`pair_control`.
 

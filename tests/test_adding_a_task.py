@@ -126,6 +126,7 @@ def test_the_registry_tests_pass_on_the_example(example):
     assert isinstance(create_task(NAME), Task)
     task_tests.test_config_round_trip_and_with_robots(NAME)
     task_tests.test_sampling_is_deterministic(NAME)
+    task_tests.test_every_task_declares_a_no_interaction_reference(NAME)
     task_tests.test_pruned_min_distance_equals_all_pairs_at_all_samples(NAME)
     for options, message in [({"robots": 1}, "at least 2"), ({"step": 0.0}, "step must be a positive")]:
         task_tests.test_bad_options_raise_clear_errors(NAME, options, message)

@@ -302,17 +302,24 @@ def test_closed_loop_tracking_loss_is_the_test_loss_against_the_expert():
     policy = create_policy("self_attention", "fixed_swapping", robots=4)
     task = policy.task_for(4)
     state, goal = task.sample_evaluation_initial(3, torch.Generator().manual_seed(2))
-    expert = task.simulate_expert(state, goal, 20)
+    steps = 80  # 3.2 s: the expert's pair terms have acted in every trial
+    expert = task.simulate_expert(state, goal, steps)
     original = policy.rollout
     try:
         policy.rollout = lambda start, goal, steps, **_: start.unsqueeze(0).expand(steps + 1, *start.shape).clone()
-        distance, loss = closed_loop_scores(policy, 4, trials=3, seed=2, steps=20)
+        distance, loss, ratio = closed_loop_scores(policy, 4, trials=3, seed=2, steps=steps)
         policy.rollout = lambda start, goal, steps, **_: task.simulate_expert(start, goal, steps)
-        _, zero = closed_loop_scores(policy, 4, trials=3, seed=2, steps=20)
+        _, zero, zero_ratio = closed_loop_scores(policy, 4, trials=3, seed=2, steps=steps)
     finally:
         policy.rollout = original
     expected = (expert[1:] - state.unsqueeze(0)).pow(2).sum(dim=(2, 3)).mean(dim=0) / 4
     torch.testing.assert_close(loss, expected)
+    # the interaction ratio: the robots' mean distance to the expert's over the reference's
+    reference = task.simulate_expert(state, goal, steps, control=task.reference_control)
+    still = (expert[1:, ..., :2] - state[..., :2].unsqueeze(0)).norm(dim=-1).mean(dim=(0, 2))
+    ignoring = (expert[1:, ..., :2] - reference[1:, ..., :2]).norm(dim=-1).mean(dim=(0, 2))
+    torch.testing.assert_close(ratio, still / ignoring)
+    torch.testing.assert_close(zero_ratio, torch.zeros(3))
     torch.testing.assert_close(zero, torch.zeros(3))
     torch.testing.assert_close(distance, (state[..., :2] - goal[..., :2]).norm(dim=-1).mean(dim=-1))
 

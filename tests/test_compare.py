@@ -207,3 +207,25 @@ def test_tuned_runs_show_both_policies_closed_loop_distances(tmp_path):
     # a sweep without tuned runs keeps its tables as they were
     plain = compare(make_sweep(tmp_path / "plain"))
     assert "closed-loop final distance" not in plain["markdown"].read_text()
+
+
+def test_runs_evaluated_in_closed_loop_bring_their_interaction_ratio(tmp_path):
+    """A run's evaluation/evaluation.json adds its measures per team size; the group holds the
+    mean and sample std over seeds (seeds 0, 1 of self_attention: 0.4 and 0.6 at n = 12)."""
+    sweep = make_sweep(tmp_path / "sweep")
+    for seed, ratio in ((0, 0.4), (1, 0.6)):
+        evaluation = sweep / "runs" / f"fixed_swapping-self_attention-s{seed}" / "evaluation"
+        evaluation.mkdir()
+        entry = {"robots": 12, "status": "evaluated", "metrics": {
+            "interaction_ratio": {"mean": ratio}, "tracking_error": {"mean": ratio / 2},
+            "reference_tracking_error": {"mean": 0.5}, "close_pairs": {"mean": 1.0}, "expert_close_pairs": {"mean": 2.0}}}
+        (evaluation / "evaluation.json").write_text(json.dumps({"team_sizes": [entry, {"robots": 5, "status": "skipped"}]}))
+    result = compare(sweep)
+    groups = {(r["task"], r["backbone"]): r for r in rows(result["groups_csv"])}
+    attention = groups["fixed_swapping", "self_attention"]
+    assert float(attention["interaction_ratio_n12_mean"]) == pytest.approx(0.5)
+    assert float(attention["interaction_ratio_n12_std"]) == pytest.approx(np.std([0.4, 0.6], ddof=1))
+    runs = {r["name"]: r for r in rows(result["runs_csv"])}
+    assert float(runs["fixed_swapping-self_attention-s0"]["expert_close_pairs_n12"]) == 2.0
+    assert "interaction ratio n = 12" in result["markdown"].read_text()
+    assert "interaction_ratio_n5" not in attention  # a skipped size brings nothing

@@ -130,12 +130,10 @@ def test_experiment_configs_follow_the_paper_protocol(task: str, backbone: str, 
     assert config["trainer"]["inference_mode"] is False and config["trainer"]["enable_progress_bar"] is True
     # every experiment config (10 000 steps) trains compiled: measured faster end to end (docs/benchmarks.md)
     assert config["model"]["compile"] is True
-    # the closed-loop tuning stage: measured on fixed swapping with self-attention (docs/results.md)
-    tuning = config["tuning"]
-    if (task, backbone) == ("fixed_swapping", "self_attention"):
-        assert tuning["steps"] == 120 and tuning["robots"] == [4, 12, 64] and tuning["compile"] is None
-    else:
-        assert tuning["steps"] == 0
+    # the closed-loop tuning stage is off: it raised the interaction ratio (docs/results.md)
+    assert config["tuning"]["steps"] == 0
+    # training teams of at most 16 robots, the paper's largest training size
+    assert max([data["robots"], *(data["mixed_robots"] or [])]) <= 16
 
 
 def test_sweeps_over_the_experiment_configs_compare_imitation() -> None:
@@ -162,8 +160,8 @@ def test_quickstart_is_self_attention_on_fixed_swapping_with_four_robots(capsys)
     assert config["model"]["backbone"] == "self_attention"
     assert config["data"]["task"] == "fixed_swapping" and config["data"]["robots"] == 4
     assert config["trainer"]["max_steps"] <= 3000  # CPU-sized
-    # a short eager tuning stage at the main job's evaluation sizes (a fresh machine compiles cold)
-    assert config["tuning"] == {**config["tuning"], "steps": 20, "robots": [4, 12], "compile": False}
+    assert config["tuning"]["steps"] == 0  # no closed-loop tuning stage
+    assert max([4, *config["data"]["mixed_robots"]]) <= 16  # teams of at most 16 robots in training
 
 
 @pytest.mark.slow

@@ -86,7 +86,7 @@ def test_evaluation_writes_json_markdown_pictures_and_gif(checkpoint: Path) -> N
             assert all(0 <= m <= x + 1e-6 for m, x in zip(means, maxima))
 
     markdown = (out / "evaluation.md").read_text()
-    assert "| n " in markdown and "loss / n" in markdown and "## Missing team sizes" in markdown
+    assert "| n " in markdown and "| interaction ratio |" in markdown and "## Missing team sizes" in markdown
     assert "n = 5: task 'fixed_swapping' rejects 5 robots" in markdown
 
     files = stored["files"]
@@ -140,6 +140,12 @@ def test_metrics_of_a_policy_at_rest_against_hand_worked_values(monkeypatch: pyt
     not within 0.2 m); the expert ends on the goals; the learned pair stays 5 m apart, the expert's
     comes to √(3² + 1²) = √10 m; H stays 0, so every step is non-increasing (and dH/dt = 0) and the
     final/start ratio is undefined; v = 0 and (J − R)∇H = 0, so the matching residual is 0.
+
+    Tracking: the robots stay, so their distances to the expert are 0.5 and 1 m at step 1, 1 and 2 m
+    at step 2: mean 1.125 m. The no-interaction reference (−0.8 (p − p̄) − v, T = 0.04) keeps the
+    positions at step 1 and gains v = 0.04 · 0.8 (0, 1) = (0, 0.032) and (0, −0.064), so at step 2
+    it is at (0, 0.00128) and (3, 3.99744): distances 0.5, 1 then 0.99872, 1.99744, mean 1.12404 m;
+    the interaction ratio is 1.125 / 1.12404 = 1.000854.
     """
     policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=2)
     with torch.no_grad():
@@ -162,7 +168,14 @@ def test_metrics_of_a_policy_at_rest_against_hand_worked_values(monkeypatch: pyt
     assert trials["goal_reached_learned"] == [0.0] and trials["goal_reached_expert"] == [1.0]
     assert trials["min_distance_learned"] == [pytest.approx(5.0)]
     assert trials["min_distance_expert"] == [pytest.approx(math.sqrt(10))]
-    assert trials["close_pairs_learned"] == [0.0] and trials["close_pairs_expert"] == [0.0]
+    assert trials["close_pairs"] == [0.0] and trials["expert_close_pairs"] == [0.0]
+    assert trials["tracking_error"] == [pytest.approx(1.125)]
+    assert trials["reference_tracking_error"] == [pytest.approx(1.12404, abs=1e-5)]
+    assert trials["interaction_ratio"] == [pytest.approx(1.125 / 1.12404, abs=1e-5)]
+    record = result.record  # the headline measures at the top of the team size's entry
+    assert record["interaction_ratio"] == pytest.approx(1.125 / 1.12404, abs=1e-5)
+    assert (record["tracking_error"], record["close_pairs"], record["expert_close_pairs"]) == (pytest.approx(1.125), 0.0, 0.0)
+    assert record["reference_tracking_error"] == pytest.approx(1.12404, abs=1e-5)
     assert trials["energy_nonincreasing"] == [1.0] and trials["energy_final_ratio"] == [None]
     assert trials["energy_rate_nonpositive"] == [1.0]
     assert trials["matching_residual"] == [0.0] and trials["diverged"] == [0.0]
@@ -316,7 +329,7 @@ def test_scalability_over_a_sweep_directory(tmp_path: Path) -> None:
                     "run_dir": str(sweep / "runs" / "fixed_swapping-self_attention-s1-robots6")})
     (sweep / "index.json").write_text(json.dumps({"name": "tiny", "runs": entries}))
 
-    result = scalability(sweep, robots=[4, 6, 7], trials=2, horizon=0.4, progress=False)
+    result = scalability(sweep, robots=[4, 6, 7], trials=2, horizon=1.6, progress=False)  # the pair terms act by 1.6 s
     out = sweep / "scalability"
     for name in ("scalability.json", "scalability.csv", "scalability.md", "scalability.png"):
         assert (out / name).is_file(), name
@@ -330,18 +343,21 @@ def test_scalability_over_a_sweep_directory(tmp_path: Path) -> None:
     assert all("7" in reasons for reasons in result["skipped_team_sizes"].values())
     markdown = (out / "scalability.md").read_text()
     assert "## fixed_swapping (self_attention)" in markdown and "n = 6" in markdown
+    assert markdown.index("interaction ratio:") < markdown.index("test loss / n:")  # the headline first
+    ratios = [run["team_sizes"]["6"]["interaction_ratio"] for run in result["runs"] if run["train_robots"] == 4]
+    assert rows[(4, 6)]["interaction_ratio_mean"] == pytest.approx(sum(ratios) / 2)
     assert (out / "scalability.csv").read_text().splitlines()[0].startswith("task,backbone,train_robots,robots,runs")
     for entry in entries[:3]:
         assert (Path(entry["run_dir"]) / "evaluation" / "evaluation.json").is_file()
-    again = scalability(sweep, robots=[4, 6], trials=2, horizon=0.4, progress=False)
+    again = scalability(sweep, robots=[4, 6], trials=2, horizon=1.6, progress=False)
     assert len(again["reused_evaluations"]) == 3  # same checkpoints and settings: not recomputed
     assert again["rows"] == [row for row in result["rows"] if row["robots"] != 7]
-    seed_zero = scalability(sweep, robots=[4, 6], trials=2, horizon=0.4, progress=False, only="*-s0-*")
+    seed_zero = scalability(sweep, robots=[4, 6], trials=2, horizon=1.6, progress=False, only="*-s0-*")
     assert sorted(run["name"] for run in seed_zero["runs"]) == [entries[0]["name"], entries[2]["name"]]
     assert seed_zero["missing"] == {} and seed_zero["settings"]["only"] == "*-s0-*"
     assert {(row["train_robots"], row["runs"]) for row in seed_zero["rows"]} == {(4, 1), (6, 1)}
     with pytest.raises(EvaluationError, match="matches --only"):
-        scalability(sweep, robots=[4], trials=2, horizon=0.4, progress=False, only="*-s9-*")
+        scalability(sweep, robots=[4], trials=2, horizon=1.6, progress=False, only="*-s9-*")
 
 
 def test_cli_scalability_of_something_that_is_not_a_sweep(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:

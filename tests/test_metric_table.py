@@ -16,29 +16,28 @@ from lemurs.studies.metric_table import METRIC_TABLE, Metric
 
 # What the reports and the tests of the study depend on, written out by hand.
 NAMES = [
+    "interaction_ratio", "tracking_error", "reference_tracking_error",
     "loss_per_robot", "final_distance_learned", "final_distance_expert", "final_distance_max_learned",
     "final_distance_max_expert", "goal_reached_learned", "goal_reached_expert", "min_distance_learned",
-    "min_distance_expert", "close_pairs_learned", "close_pairs_expert", "energy_nonincreasing",
+    "min_distance_expert", "close_pairs", "expert_close_pairs", "energy_nonincreasing",
     "energy_rate_nonpositive", "energy_final_ratio", "matching_residual", "diverged",
 ]  # fmt: skip
-COLUMNS = [
-    ("loss / n", "loss_per_robot", "float"),
-    ("final dist. learned [m]", "final_distance_learned", "float"),
+COLUMNS = [  # evaluation.md leads with the interaction ratio
+    ("interaction ratio", "interaction_ratio", "float"),
+    ("tracking error [m]", "tracking_error", "float"),
+    ("reference tracking [m]", "reference_tracking_error", "float"),
+    ("final dist. [m]", "final_distance_learned", "float"),
     ("final dist. expert [m]", "final_distance_expert", "float"),
-    ("goal reached learned", "goal_reached_learned", "percent"),
-    ("goal reached expert", "goal_reached_expert", "percent"),
-    ("min dist. learned [m]", "min_distance_learned", "float"),
-    ("min dist. expert [m]", "min_distance_expert", "float"),
-    ("close pairs learned", "close_pairs_learned", "count"),
-    ("close pairs expert", "close_pairs_expert", "count"),
+    ("goal reached", "goal_reached_learned", "percent"),
+    ("close pairs", "close_pairs", "count"),
+    ("expert close pairs", "expert_close_pairs", "count"),
     ("H non-increasing", "energy_nonincreasing", "percent"),
-    ("dH/dt ≤ 0", "energy_rate_nonpositive", "percent"),
-    ("matching residual [m/s]", "matching_residual", "float"),
     ("diverged", "diverged", "diverged"),
 ]
 AGGREGATED = [
+    "interaction_ratio", "tracking_error", "reference_tracking_error",
     "loss_per_robot", "final_distance_learned", "final_distance_expert", "goal_reached_learned",
-    "min_distance_learned", "close_pairs_learned", "energy_nonincreasing",
+    "min_distance_learned", "close_pairs", "expert_close_pairs", "energy_nonincreasing",
     "energy_rate_nonpositive",
 ]  # fmt: skip
 
@@ -49,6 +48,21 @@ def test_the_table_keeps_every_name_header_and_aggregated_metric() -> None:
     assert list(metric_table.aggregated_metrics()) == AGGREGATED
     assert list(metric_table.definitions()) == NAMES
     assert metric_table.definitions()["energy_final_ratio"] == "H_θ(x(K)) / H_θ(x(0)), learned rollout"
+
+
+def test_percentages_keep_a_decimal() -> None:
+    """98.6 % of the steps is not written as 99 % (a target read off the table)."""
+    from lemurs.studies.evaluation_report import format_cell
+
+    assert format_cell({"mean": 0.986, "std": 0.0, "count": 3, "total": 3}, "percent") == "98.6 %"
+
+
+def test_the_markdown_defines_only_the_columns_it_shows(tmp_path) -> None:
+    torch.manual_seed(0)
+    policy = lemurs.create_policy("self_attention", "fixed_swapping", robots=4).eval()
+    report = evaluate(policy, robots=[4], trials=1, horizon=0.2, out=tmp_path / "evaluation", progress=False)
+    definitions = format_markdown(report).split("## Definitions")[1]
+    assert "`interaction_ratio`" in definitions and "`matching_residual`" not in definitions
 
 
 def test_an_unknown_cell_kind_is_refused() -> None:

@@ -528,6 +528,62 @@ def test_swapping_expert_is_goal_control_plus_pair_control(name):
     assert torch.allclose(release[0, 0], expected, atol=1e-5) and torch.equal(release[0, 0], release[0, 1])
 
 
+@pytest.mark.parametrize("name", TASKS)
+def test_every_task_declares_a_no_interaction_reference(name):
+    """The reference of the interaction ratio ignores the other robots: moving robots 1 … n − 1
+    changes nothing of robot 0's reference control (the expert's does, for a close team)."""
+    task = create_task(name, robots=4)
+    state, goal = task.sample_initial(3, torch.Generator().manual_seed(0))
+    control = task.reference_control(state, goal)
+    assert control.shape == (3, 4, 2) and torch.isfinite(control).all()
+    moved = state.clone()
+    moved[:, 1:, :2] += torch.tensor([0.37, -0.21])
+    moved[:, 1:, 2:] += 0.5
+    assert torch.equal(task.reference_control(moved, goal)[:, 0], control[:, 0])
+    assert not torch.equal(task.reference_control(moved, goal)[:, 1:], control[:, 1:])
+
+
+@pytest.mark.parametrize("name", SWAPPING)
+def test_swapping_expert_is_its_reference_plus_the_pair_term_by_hand(name):
+    """Two robots 1 m apart on x: reference −0.8 (p − p̄) − v, robot 0: −0.8 (−2, −1) − (0.5, −0.2)
+    = (1.1, 1.0), robot 1 (on its goal, at rest): 0. The release pair term w(z), z = (1, 0):
+    ‖z‖_σ = (√1.1 − 1)/0.1 = 0.4880885, w_x = 1 / (0.4880885 · √1.1) = 1.9534626, w_y = 0, on both."""
+    state = team([(0, 0), (1, 0)], [(0.5, -0.2), (0, 0)])
+    goal = goals([(2, 1), (1, 0)])
+    task = create_task(name, robots=2)
+    reference = task.reference_control(state, goal)
+    assert torch.allclose(reference[0], torch.tensor([[1.1, 1.0], [0.0, 0.0]]), atol=1e-6)
+    assert torch.allclose(task.expert_control(state, goal)[0], torch.tensor([[3.0534626, 1.0], [1.9534626, 0.0]]), atol=1e-5)
+
+
+def test_flocking_reference_is_the_navigational_term_by_hand():
+    """−0.4 (p − 0) − 0.8 (v − 0): robot 0 at (1, 2) with v = (0.5, −1): (−0.8, 0.0); robot 1 at
+    (6, 6) at rest: (−2.4, −2.4). They are 6.4 m apart (range 1.2 m), so the expert equals it."""
+    state = team([(1, 2), (6, 6)], [(0.5, -1), (0, 0)])
+    goal = goals([(0, 0), (0, 0)])
+    task = create_task("flocking", robots=2)
+    reference = task.reference_control(state, goal)
+    assert torch.allclose(reference[0], torch.tensor([[-0.8, 0.0], [-2.4, -2.4]]), atol=1e-6)
+    assert torch.equal(task.expert_control(state, goal), reference)
+
+
+def test_tracking_error_in_closed_form():
+    """Robot 0 at rest on its goal in all three rollouts: error 0. Robot 1 moves at 2 m/s along x
+    while the expert's stays: ‖p(rT) − pᵉ(rT)‖ = 2 rT, whose mean over r = 1 … K is T (K + 1);
+    with K = 4, T = 0.04: 0.2 m, and 0.1 m over the two robots."""
+    steps, dt = 4, 0.04
+    time = torch.arange(steps + 1, dtype=torch.float32) * dt
+    expert = torch.zeros(steps + 1, 1, 2, 4)
+    expert[:, 0, 1, 0] = 5.0
+    moving = expert.clone()
+    moving[:, 0, 1, 0] = 5.0 + 2.0 * time
+    moving[:, 0, 1, 2] = 2.0
+    assert distances.tracking_error(expert, expert).tolist() == [0.0]
+    assert distances.tracking_error(moving, expert).item() == pytest.approx(0.1, rel=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        distances.tracking_error(moving, expert[:-1])
+
+
 def test_simulate_expert_with_another_control():
     """``control=`` closes the loop with it: a lone robot under u = −p − v, Euler by hand."""
     task = create_task("time_varying_swapping", robots=2)

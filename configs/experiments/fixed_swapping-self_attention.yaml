@@ -28,6 +28,6 @@ data:
   window_stride: null
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
-  mixed_robots: [8, 16, 32, 64]  # teams of these sizes in every batch; other backbones: --data.mixed_robots '[]'
+  mixed_robots: [8, 16]      # teams of these sizes in every batch; other backbones: --data.mixed_robots '[]'
 tuning:
-  steps: 120                # the closed-loop tuning stage (method §4.5), lemurs finetune's defaults otherwise
+  steps: 0                   # off: the closed-loop tuning stage leaves the expert's paths (method §4.5)

@@ -1,33 +1,31 @@
-"""Closed-loop quality of trained policies against the targets of method §3.1.
+"""Closed-loop quality of trained policies: how closely the robots follow the expert (method §4).
 
-Every completed run of a sweep (``lemurs sweep SPEC``; e.g. ``configs/sweeps/closed_loop_cpu.yaml``
-for the default recipe, 3 tasks × 3 seeds) is evaluated from its policy (``tuned.ckpt`` where its
-recipe ends with the closed-loop tuning stage, else ``best.ckpt``:
-:func:`lemurs.checkpoints.run_policy_checkpoint`) with
-:func:`lemurs.studies.evaluate.evaluate` — the same seeded starts for the expert and the policy, 10 s
-under what the robots execute (``ṗ = v, v̇ = u``) — at each ``--robots`` size. One row per
-(variant, task, n), mean over the seeds (``*_per_seed`` lists every seed):
+Every completed run of a sweep (``lemurs sweep SPEC``, e.g. ``configs/sweeps/closed_loop_cpu.yaml``) is
+evaluated from its policy (``tuned.ckpt`` where its recipe ends with the closed-loop tuning
+stage, else ``best.ckpt``: :func:`lemurs.checkpoints.run_policy_checkpoint`) with
+:func:`lemurs.studies.evaluate.evaluate` — the same seeded starts for the expert, the task's
+no-interaction reference and the policy, 10 s under what the robots execute (``ṗ = v, v̇ = u``) —
+at each ``--robots`` size. One row per (variant, task, n), mean over the seeds (``*_per_seed``
+lists every seed), led by the measure that decides the recipes:
 
-- ``final_learned`` / ``final_expert``: mean final distance to the goals [m]; ``ratio`` their
-  quotient; target ``ratio ≤ 3`` (and, on fixed swapping, no worse than the authors'
-  release's learned flow: 0.069 / 0.037 / 0.045 m at n = 4 / 12 / 64, ``release_m``);
-- ``min_distance_ratio``: the learned rollout's minimum inter-robot distance over the
-  expert's; target ≥ 0.5;
-- ``h_nonincreasing``: fraction of executed Euler steps along which H does not rise; target
-  ≥ 0.99 for the matched head;
-- ``dhdt_nonpositive``: fraction of the sampled executed states (every 5th) at which the
-  continuous-time ``dH/dt = ∇H · [v, u]`` is ≤ 0, what the matched head guarantees;
+- ``interaction_ratio``: the tracking error (mean distance of the robots to the expert's over
+  the 10 s) over the no-interaction reference's (the expert without its interaction terms):
+  1 follows the expert no better than robots that ignore each other, 0 is perfect imitation.
+  Target ≤ 0.5 at n ≤ 64 and ≤ 0.7 at larger n on the swapping tasks, ≤ 0.15 on flocking
+  (``ratio``); ``tracking_error`` / ``reference_tracking_error`` its two terms [m];
+- ``close_pairs`` / ``expert_close_pairs``: distinct pairs ever within 0.1 m; target: no more
+  than the expert's (``pairs``);
+- ``final_learned`` / ``final_expert``: mean final distance to the goals [m];
+- ``h_nonincreasing``: fraction of executed Euler steps along which H does not rise, and
+  ``dhdt_nonpositive``: fraction of the sampled executed states at which the continuous-time
+  ``dH/dt = ∇H · [v, u]`` is ≤ 0 (what the matched head guarantees); target ≥ 0.99 for the
+  matched head (``H``);
 - ``diverged``: diverged trials over all trials; target 0;
-- ``loss_per_robot``: the test loss per robot (method §4: the squared state error against the
-  expert from the same start, averaged over the 10 s) — how closely the robots follow the
-  demonstrations, beside where they end up;
-- ``loss_n_over_train_n``: test loss per robot at n over that at the smallest team size
-  evaluated (n = 4 by default, whatever the run trained on: the target's reference);
-  target ≤ 10 at n = 64.
+- ``loss_per_robot``: the test loss per robot (the squared state error against the expert
+  from the same start, averaged over the 10 s).
 
-``--checkpoints A B …`` evaluates those checkpoints instead of a sweep's runs (``lemurs
-finetune``'s outputs, say), one variant per task and backbone (``--label`` names it), each
-checkpoint counting as one seed.
+``--checkpoints A B …`` evaluates those checkpoints instead of a sweep's runs, one variant per
+task and backbone (``--label`` names it), each checkpoint counting as one seed.
 
 ``--imitation-too`` adds, for every tuned run, its ``best.ckpt`` (the policy before the
 tuning stage) as the variant ``… (imitation)``.
@@ -47,12 +45,10 @@ import statistics
 from pathlib import Path
 from typing import Any
 
-#: Final distance of the authors' release's learned flow on fixed swapping (method §6), per n.
-RELEASE_FIXED_SWAPPING = {4: 0.069, 12: 0.037, 64: 0.045}
-TARGET_RATIO = 3.0
-TARGET_MIN_DISTANCE_RATIO = 0.5
+#: Targets of the interaction ratio: at most this up to ``LARGE_TEAM`` robots, and beyond it.
+TARGET_INTERACTION = {"fixed_swapping": (0.5, 0.7), "time_varying_swapping": (0.5, 0.7), "flocking": (0.15, 0.15)}
+LARGE_TEAM = 64
 TARGET_H_NONINCREASING = 0.99
-TARGET_LOSS_GROWTH = 10.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     source.add_argument("--sweep", help="sweep directory (lemurs sweep ...), e.g. sweeps/closed_loop_cpu")
     source.add_argument("--checkpoints", nargs="+", metavar="CKPT", help="checkpoints to evaluate instead, one seed each")
     parser.add_argument("--label", default="checkpoints", help="variant name of --checkpoints (default 'checkpoints')")
-    parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 64], help="team sizes (default 4 12 64)")
+    parser.add_argument("--robots", type=int, nargs="+", default=[4, 12, 32, 64, 128], help="team sizes (default 4 12 32 64 128)")
     parser.add_argument("--trials", type=int, default=10, help="trials per team size (default 10)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
     parser.add_argument(
@@ -104,6 +100,11 @@ def evaluate_run(checkpoint: Any, robots: list[int], trials: int, seed: int) -> 
         diverged = record["metrics"]["diverged"]
         result[int(record["robots"])] = {
             "structure": structure,
+            "interaction_ratio": metric["interaction_ratio"],
+            "tracking_error": metric["tracking_error"],
+            "reference_tracking_error": metric["reference_tracking_error"],
+            "close_pairs": metric["close_pairs"],
+            "expert_close_pairs": metric["expert_close_pairs"],
             "final_learned": metric["final_distance_learned"],
             "final_expert": metric["final_distance_expert"],
             "min_learned": metric["min_distance_learned"],
@@ -124,20 +125,16 @@ def _mean(values: list[float | None]) -> float | None:
 
 def _misses(row: dict[str, Any]) -> str:
     missed = []
-    if row["ratio"] is None or row["ratio"] > TARGET_RATIO:
-        missed.append(f"ratio>{TARGET_RATIO:g}")
-    release = row.get("release_m")
-    if release is not None and (row["final_learned"] is None or row["final_learned"] > release):
-        missed.append("release")
-    if row["min_distance_ratio"] is None or row["min_distance_ratio"] < TARGET_MIN_DISTANCE_RATIO:
-        missed.append("min distance")
+    small, large = TARGET_INTERACTION.get(row["task"], (0.5, 0.7))
+    target = small if row["robots"] <= LARGE_TEAM else large
+    if row["interaction_ratio"] is None or row["interaction_ratio"] > target:
+        missed.append(f"ratio>{target:g}")
+    if row["close_pairs"] is None or row["expert_close_pairs"] is None or row["close_pairs"] > row["expert_close_pairs"]:
+        missed.append("pairs")
     if row["structure"] == "matched" and (row["h_nonincreasing"] or 0.0) < TARGET_H_NONINCREASING:
         missed.append("H")
     if row["diverged"]:
         missed.append("diverged")
-    growth = row.get("loss_n_over_train_n")
-    if row["robots"] == 64 and (growth is None or growth > TARGET_LOSS_GROWTH):
-        missed.append("loss growth")
     return ", ".join(missed) or "-"
 
 
@@ -188,13 +185,10 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
             groups.setdefault((f"{variant} (untrained)", task, backbone), []).append((seed, result))
     rows = []
     for (variant, task, backbone), seeds in groups.items():
-        evaluated_n = {int(r) for _, result in seeds for r in result}
         for robots in args.robots:
             per_seed = [result[robots] for _, result in seeds if robots in result]
             if not per_seed:
                 continue
-            smallest = min(evaluated_n)
-            base_loss = _mean([result[smallest]["loss_per_robot"] for _, result in seeds if smallest in result])
             row: dict[str, Any] = {
                 "variant": variant,
                 "task": task,
@@ -202,22 +196,15 @@ def run(args: argparse.Namespace) -> list[dict[str, Any]]:
                 "robots": robots,
                 "seeds": len(per_seed),
                 "structure": per_seed[0]["structure"],
-                "final_learned": _mean([r["final_learned"] for r in per_seed]),
-                "final_expert": _mean([r["final_expert"] for r in per_seed]),
             }
-            row["ratio"] = (
-                row["final_learned"] / row["final_expert"] if row["final_learned"] is not None and row["final_expert"] else None
-            )
-            row["release_m"] = RELEASE_FIXED_SWAPPING.get(robots) if task == "fixed_swapping" else None
-            min_learned, min_expert = _mean([r["min_learned"] for r in per_seed]), _mean([r["min_expert"] for r in per_seed])
-            row["min_distance_ratio"] = min_learned / min_expert if min_learned is not None and min_expert else None
-            row["h_nonincreasing"] = _mean([r["h_nonincreasing"] for r in per_seed])
-            row["dhdt_nonpositive"] = _mean([r["dhdt_nonpositive"] for r in per_seed])
+            for name in (
+                "interaction_ratio", "tracking_error", "reference_tracking_error", "close_pairs", "expert_close_pairs",
+                "final_learned", "final_expert", "h_nonincreasing", "dhdt_nonpositive", "loss_per_robot",
+            ):  # fmt: skip
+                row[name] = _mean([r[name] for r in per_seed])
             row["diverged"] = sum(r["diverged"] for r in per_seed)
-            loss = _mean([r["loss_per_robot"] for r in per_seed])
-            row["loss_per_robot"] = loss
-            row["loss_n_over_train_n"] = loss / base_loss if loss is not None and base_loss else None
             row["meets"] = _misses(row)
+            row["interaction_ratio_per_seed"] = [r["interaction_ratio"] for r in per_seed]
             row["final_learned_per_seed"] = [r["final_learned"] for r in per_seed]
             rows.append(row)
     return rows

@@ -12,7 +12,9 @@ index, every run directory below ``SWEEP_DIR`` holding a ``metrics.csv``) — ea
 - ``comparison.md``: a markdown table per (task, backbone[, variant]) group — best and final
   validation loss mean ± std over seeds, parameter count, steps, wall time, and, where runs
   ended with the closed-loop tuning stage, the final distance to the goals of ``best.ckpt`` and
-  ``tuned.ckpt`` on the closed-loop validation starts (``summary.json["tuning"]``) — and one row per run.
+  ``tuned.ckpt`` on the closed-loop validation starts (``summary.json["tuning"]``) and, for runs
+  evaluated in closed loop (``<run_dir>/evaluation/evaluation.json``), the interaction ratio per
+  team size — and one row per run (with the tracking errors and close pairs per size in ``runs.csv``).
 - ``groups.csv`` and ``runs.csv``: the same tables as CSV (mean and std in separate columns).
 
 Best is the minimum of the metric over the logged steps, final its last logged value; the
@@ -179,6 +181,12 @@ def _std(values: Sequence[float]) -> float:
     return float(np.std(finite, ddof=1)) if len(finite) >= 2 else float("nan")
 
 
+def _by_size(key: str) -> tuple[str, int]:
+    """Sort ``{name}_n{n}[_mean]`` keys by name, then numerically by n."""
+    name, _, rest = key.rpartition("_n")
+    return name, int(rest.split("_")[0]) if rest.split("_")[0].isdigit() else 0
+
+
 def _mean(values: Sequence[float]) -> float:
     finite = [v for v in values if v is not None and math.isfinite(v)]
     return float(np.mean(finite)) if finite else float("nan")
@@ -196,6 +204,29 @@ def _number(value: Any) -> float:
         return float(value)
     except (TypeError, ValueError):
         return float("nan")
+
+
+#: The closed-loop measures a run's evaluation (``<run_dir>/evaluation/evaluation.json``, written by
+#: ``lemurs evaluate`` or the scalability study) adds to its rows, per team size n, as ``{name}_n{n}``.
+CLOSED_LOOP_MEASURES = ("interaction_ratio", "tracking_error", "reference_tracking_error", "close_pairs", "expert_close_pairs")
+
+
+def closed_loop_measures(run_dir: Path) -> dict[str, float]:
+    """``{name}_n{n}`` of :data:`CLOSED_LOOP_MEASURES` from the run's ``evaluation/evaluation.json``
+    (trial means per evaluated team size); empty when the run has no readable evaluation."""
+    path = run_dir / "evaluation" / "evaluation.json"
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    measures: dict[str, float] = {}
+    for entry in report.get("team_sizes", []) if isinstance(report, dict) else []:
+        if entry.get("status") != "evaluated":
+            continue
+        for name in CLOSED_LOOP_MEASURES:
+            value = (entry.get("metrics", {}).get(name) or {}).get("mean")
+            measures[f"{name}_n{entry['robots']}"] = _number(value)
+    return measures
 
 
 def _run_row(record: RunRecord, metric: str, curve: tuple[np.ndarray, np.ndarray] | None) -> dict[str, Any]:
@@ -225,6 +256,7 @@ def _run_row(record: RunRecord, metric: str, curve: tuple[np.ndarray, np.ndarray
         "wall_time_s": _number(summary.get("wall_time_s")),
         "imitation_final_distance": _number((summary.get("tuning") or {}).get("imitation_final_distance")),
         "tuned_final_distance": _number((summary.get("tuning") or {}).get("tuned_final_distance")),
+        **closed_loop_measures(record.run_dir),
         "run_dir": str(record.run_dir),
     }
 
@@ -375,6 +407,8 @@ def compare(
         final = [row[f"final_{metric}"] for row in members]
         wall = [row["wall_time_s"] for row in members]
         distances = {key: [row[key] for row in members] for key in TUNING_COLUMNS}
+        measured = sorted({key for row in members for key in row if key.split("_n")[0] in CLOSED_LOOP_MEASURES}, key=_by_size)
+        distances.update({key: [row.get(key, float("nan")) for row in members] for key in measured})
         parameters = sorted({row["parameters"] for row in members if row["parameters"] is not None})
         steps = [row["steps"] for row in members if row["steps"] is not None]
         group_rows.append(
@@ -414,6 +448,11 @@ def compare(
         ("steps", "steps"),
         ("wall time (s)", lambda r: mean_pm(r["wall_time_s_mean"], r["wall_time_s_std"])),
     ]
+    ratios = sorted({key for row in group_rows for key in row if key.startswith("interaction_ratio_n") and key.endswith("_mean")}, key=_by_size)
+    group_columns += [  # the closed-loop measure first among the run's results
+        (f"interaction ratio n = {key[len('interaction_ratio_n'):-len('_mean')]}", lambda r, k=key[: -len("_mean")]: mean_pm(r.get(f"{k}_mean", float("nan")), r.get(f"{k}_std", float("nan"))))
+        for key in ratios
+    ]
     tuned = any(math.isfinite(row["tuned_final_distance"]) for row in run_rows)
     if tuned:
         group_columns += [(title, lambda r, k=key: mean_pm(r[f"{k}_mean"], r[f"{k}_std"])) for key, title in TUNING_COLUMNS.items()]
@@ -429,6 +468,7 @@ def compare(
         ("steps", "steps"),
         ("wall time (s)", "wall_time_s"),
     ]
+    run_columns += [(f"interaction ratio n = {key[len('interaction_ratio_n'):-len('_mean')]}", key[: -len("_mean")]) for key in ratios]
     if tuned:
         run_columns += [(title, key) for key, title in TUNING_COLUMNS.items()]
     markdown = "\n".join(

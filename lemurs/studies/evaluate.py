@@ -10,11 +10,11 @@ reported is what the robots execute. A paper-structure policy trained on the des
 (``dynamics: desired``) also gets that flow's final distance as an extra, labelled result
 (``desired_flow``). Both are batched over the trials and run under ``torch.no_grad``.
 
-Metrics per team size, mean ± std over the trials (see :mod:`lemurs.studies.metrics` and the one
-table of them, :data:`lemurs.studies.metric_table.METRIC_TABLE`): test loss normalised by n, final distance to the goal (learned and
-expert), goal reached within ``--goal-tolerance``, minimum inter-robot distance and close
-pairs below ``--collision-distance`` (learned and expert), the fraction of steps along which
-the learned energy H does not increase, and the mean matching-condition residual.
+The task's no-interaction reference (``task.reference_control``, the expert without its
+interaction terms) is rolled out from the same starts too. Metrics per team size, mean ± std over
+the trials, come from the one table of them (:data:`lemurs.studies.metric_table.METRIC_TABLE`),
+led by the **interaction ratio**: the robots' tracking error against the expert over the
+reference's (1: no better than robots that ignore each other; 0: perfect imitation).
 
 **What "goal" means.** Swapping: each robot's own goal slot ``p̄_i``; "reached" means every
 robot ends within the tolerance of its slot. Flocking: every robot's goal is the origin at
@@ -23,18 +23,15 @@ final distance is still each robot's distance to the origin, but "reached" means
 centroid ends within the tolerance of the origin (``--goal-reference auto`` chooses this
 whenever all robots of a team share one goal position; ``robot`` or ``centroid`` force one).
 
-Defaults: ``--collision-distance 0.1`` m (point robots; a margin of the order of a small
-robot's radius — the release experts themselves come within 0.1 m: about one pair per
-4-robot swapping trial), ``--goal-tolerance 0.2`` m (the release swapping expert ends every
-robot within 0.2 m at n ≤ 8 over 10 s; larger teams need longer than 10 s).
+Defaults: ``--collision-distance 0.1`` m (point robots), ``--goal-tolerance 0.2`` m.
 
 Team sizes that cannot be evaluated are reported, not dropped: a fixed-size backbone (the
 paper's MLP, GNN, GNNSA) only runs at its own training n, which is added when it is not
 listed, and a task that rejects a size (odd n for swapping) is skipped with its own message.
 
 The checkpoint may be given as its run directory (``runs/quickstart`` means its
-``checkpoints/best.ckpt``). From the command line every requested team size is checked before
-any work: a size the policy cannot run is a one-line error (exit 2).
+``checkpoints/tuned.ckpt`` when the run has one, else its ``checkpoints/best.ckpt``). From the
+command line every requested team size is checked before any work (exit 2 with one line).
 
 Outputs in ``--out`` (default ``<run_dir>/evaluation/`` for a checkpoint in
 ``<run_dir>/checkpoints/``, else ``evaluation/`` next to the checkpoint). A new evaluation never
@@ -108,7 +105,8 @@ from lemurs.tasks import TASKS, Task, create_task
 from lemurs.tasks.distances import final_goal_distance
 from lemurs.tasks.redraw import finite_expert_rollouts
 
-DEFAULT_ROBOTS = (4, 8, 16, 32, 64)
+#: Team sizes of an evaluation: the training size and teams up to 32 times larger.
+DEFAULT_ROBOTS = (4, 12, 32, 64, 128)
 DEFAULT_PLOT_ROBOTS = (4, 12)
 REPORT_JSON = "evaluation.json"
 REPORT_MARKDOWN = "evaluation.md"
@@ -176,6 +174,9 @@ def expert_rollouts(task: Task, trials: int, steps: int, seed: int) -> tuple[Ten
     state, goal, expert, _ = finite_expert_rollouts(task, trials, steps, generator, evaluation=True)
     return state, goal, expert
 
+
+#: The measures every team size's entry of ``evaluation.json`` carries at its top level (trial means).
+HEADLINE_METRICS = ("interaction_ratio", "tracking_error", "reference_tracking_error", "close_pairs", "expert_close_pairs")
 
 #: Mean neighbours per robot at the start above which an evaluation warns of its cost.
 CROWDED_START_NEIGHBOURS = 64
@@ -247,6 +248,12 @@ def evaluate_team_size(
             stacklevel=2,
         )
 
+    phase("reference")
+    start = time.perf_counter()
+    with torch.no_grad():
+        reference_rollout = task.simulate_expert(state, goal, steps, control=task.reference_control)
+    timing["reference"] = time.perf_counter() - start
+
     phase("learned")
     start = time.perf_counter()
     was_training = policy.training
@@ -267,18 +274,21 @@ def evaluate_team_size(
     energy_rate = policy_energy_rate(policy, learned, goal, stride=matching_stride)
     rollouts = TeamRollouts(
         learned, expert, goal, energy, matching, collision_distance, goal_tolerance, reference, energy_tolerance,
-        energy_rate,
+        energy_rate, reference_rollout,
     )
     per_trial = metric_table.per_trial(rollouts)
     nan = torch.full((trials,), float("nan"))
     timing["metrics"] = time.perf_counter() - start
+    metrics = {name: summarise(values) for name, values in per_trial.items()}
     record = {
         "robots": robots,
         "status": "evaluated",
         "reason": None,
+        # the headline measures of this team size (means over the trials; see "metrics")
+        **{name: metrics[name]["mean"] for name in HEADLINE_METRICS},
         "goal_reference": reference,
         "start_neighbours": round(neighbours, 3),
-        "metrics": {name: summarise(values) for name, values in per_trial.items()},
+        "metrics": metrics,
         "trials": {name: [finite_or_none(v) for v in values.tolist()] for name, values in per_trial.items()},
         "timing_s": {name: round(value, 4) for name, value in timing.items()},
     }
@@ -300,7 +310,7 @@ def _check_sizes(values: Sequence[int], what: str) -> list[int]:
         if value not in sizes:
             sizes.append(value)
     if not sizes:
-        raise EvaluationError(f"{what} must name at least one team size, e.g. 4 8 16 32 64")
+        raise EvaluationError(f"{what} must name at least one team size, e.g. 4 12 32 64 128")
     return sizes
 
 

@@ -30,7 +30,7 @@ def build_parser() -> VerbParser:
     )
     parser.add_argument("checkpoint", nargs="?", help="checkpoint file (lemurs fit's checkpoints/best.ckpt, or save_policy's), or a run directory (its best checkpoint)")
     parser.add_argument("--scalability", metavar="SWEEP_DIR", help="evaluate every run of a sweep and plot test loss / n (paper Fig. 3)")
-    parser.add_argument("--robots", type=int, nargs="+", default=None, metavar="N", help="team sizes, checked before any work (default 4 8 16 32 64; a fixed-size backbone: its training size)")
+    parser.add_argument("--robots", type=int, nargs="+", default=None, metavar="N", help="team sizes, checked before any work (default 4 12 32 64 128, with --scalability 4 8 16 32 64; a fixed-size backbone: its training size)")
     parser.add_argument("--trials", type=int, default=10, help="rollouts per team size (default 10)")
     parser.add_argument("--horizon", type=float, default=None, metavar="SECONDS", help="simulated time (default the task's K*T = 10 s)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the evaluation starts (default 0)")
@@ -86,11 +86,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.task_options:
                 raise EvaluationError("--task-option applies to one checkpoint, not to --scalability")
             from lemurs.studies.scalability import format_markdown as scalability_markdown
-            from lemurs.studies.scalability import scalability
+            from lemurs.studies.scalability import SCALABILITY_ROBOTS, scalability
 
             result = scalability(
                 args.scalability,
-                robots=args.robots or list(DEFAULT_ROBOTS),
+                robots=args.robots or list(SCALABILITY_ROBOTS),
                 trials=args.trials,
                 horizon=args.horizon,
                 seed=args.seed,

@@ -35,8 +35,8 @@ def format_cell(summary: dict[str, Any] | None, kind: str) -> str:
     if not summary or summary.get("mean") is None:
         return "–"
     mean, std = summary["mean"], summary.get("std") or 0.0
-    if kind == "percent":
-        return f"{100 * mean:.0f} %"
+    if kind == "percent":  # one decimal: 98.6 % is not rounded up to 99 %
+        return f"{100 * mean:.1f} %"
     if kind == "diverged":
         return f"{round(mean * summary['total'])}/{summary['total']}"
     text = f"{mean:.3g} ± {std:.2g}" if kind == "float" else f"{mean:.1f} ± {std:.1f}"
@@ -103,8 +103,11 @@ def format_markdown(report: dict[str, Any]) -> str:
         lines += [f"- {note}" for note in report["notes"]]
         lines.append("")
     lines += ["## Definitions", ""]
-    lines += [f"- `{name}`: {text}" for name, text in report["definitions"].items()]
-    lines.append("")
+    headers = {metric: header for header, metric, _ in metric_table.table_columns()}
+    lines += [
+        f"- {headers[name]} (`{name}`): {text}" for name, text in report["definitions"].items() if name in headers
+    ]
+    lines += ["", "Every metric, with the per-trial values, is in evaluation.json.", ""]
     pictures = {k: v for k, v in report.get("files", {}).items() if k not in {"json", "markdown"}}
     if pictures:
         lines += ["## Pictures", ""]

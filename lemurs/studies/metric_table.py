@@ -24,7 +24,7 @@ from lemurs.studies.metrics import (
     proximity,
     trajectory_loss,
 )
-from lemurs.tasks.distances import final_goal_distance
+from lemurs.tasks.distances import final_goal_distance, tracking_error
 
 #: Cell formats of the markdown table (see :func:`lemurs.studies.evaluation_report.format_cell`).
 CELL_KINDS = ("float", "percent", "count", "diverged")
@@ -35,7 +35,8 @@ class TeamRollouts:
     """What the metrics of one team size are computed from (``trials`` rollouts each).
 
     Shapes:
-        learned, expert: ``[steps + 1, trials, n, 4]``; goal: ``[trials, n, 4]``;
+        learned, expert, reference: ``[steps + 1, trials, n, 4]`` (reference: the task's
+        no-interaction reference, ``task.reference_control``, from the same starts); goal: ``[trials, n, 4]``;
         energy: ``[steps + 1, trials]``; matching: ``[S, trials, n]``;
         energy_rate: ``[S, trials, 2]`` (dH/dt along what the robots execute and its scale,
         :func:`~lemurs.studies.metrics.policy_energy_rate`), at the samples of ``matching``
@@ -51,6 +52,7 @@ class TeamRollouts:
     goal_reference: str  # resolved: "robot" or "centroid"
     energy_tolerance: float
     energy_rate: Tensor
+    reference: Tensor
 
     @cached_property
     def diverged(self) -> Tensor:
@@ -61,6 +63,18 @@ class TeamRollouts:
         """``values`` with NaN for the diverged trials (left out of the statistics)."""
         nan = torch.full((self.learned.shape[1],), float("nan"))
         return torch.where(self.diverged, nan, values.to(nan.dtype))
+
+    @cached_property
+    def tracking(self) -> Tensor:
+        return self.where_finite(tracking_error(torch.nan_to_num(self.learned), self.expert))
+
+    @cached_property
+    def reference_tracking(self) -> Tensor:
+        return tracking_error(self.reference, self.expert)
+
+    def interaction_ratio(self) -> Tensor:
+        reference = self.reference_tracking
+        return torch.where(reference > 0, self.tracking / reference, torch.full_like(reference, float("nan")))
 
     @cached_property
     def final_learned(self) -> tuple[Tensor, Tensor]:
@@ -112,17 +126,38 @@ def _residual(r: TeamRollouts) -> Tensor:
 #: Every per-trial metric of a team size, in report and table order.
 METRIC_TABLE: list[Metric] = [
     Metric(
+        "interaction_ratio",
+        "tracking_error / reference_tracking_error: 1 follows the expert no better than robots that ignore "
+        "each other (the task's no-interaction reference), 0 is perfect imitation",
+        lambda r: r.interaction_ratio(),
+        "interaction ratio",
+        aggregated=True,
+    ),
+    Metric(
+        "tracking_error",
+        "mean over the samples after the start and over the robots of ‖p_i(t) − p_i^expert(t)‖, learned rollout [m]",
+        lambda r: r.tracking,
+        "tracking error [m]",
+        aggregated=True,
+    ),
+    Metric(
+        "reference_tracking_error",
+        "the same for the no-interaction reference (the expert without its interaction terms) [m]",
+        lambda r: r.reference_tracking,
+        "reference tracking [m]",
+        aggregated=True,
+    ),
+    Metric(
         "loss_per_robot",
         "test loss / n: (1/K) Σ_{r=1..K} Σ_i ‖x_i(rT) − x̄_i(rT)‖² / n, learned vs expert (method §4)",
         lambda r: r.where_finite(trajectory_loss(r.learned, r.expert, per_robot=True)),
-        "loss / n",
         aggregated=True,
     ),
     Metric(
         "final_distance_learned",
         "mean over robots of ‖p_i(K) − p̄_i‖, learned rollout [m]",
         lambda r: r.where_finite(r.final_learned[0]),
-        "final dist. learned [m]",
+        "final dist. [m]",
         aggregated=True,
     ),
     Metric(
@@ -146,7 +181,7 @@ METRIC_TABLE: list[Metric] = [
         "goal_reached_learned",
         "1 if the learned rollout ends at its goal (see goal_reference and goal_tolerance_m), else 0",
         lambda r: r.reached(r.learned),
-        "goal reached learned",
+        "goal reached",
         "percent",
         aggregated=True,
     ),
@@ -154,36 +189,34 @@ METRIC_TABLE: list[Metric] = [
         "goal_reached_expert",
         "1 if the expert rollout ends at its goal, else 0",
         lambda r: r.reached(r.expert),
-        "goal reached expert",
-        "percent",
+        kind="percent",
     ),
     Metric(
         "min_distance_learned",
         "minimum distance between two robots over the learned rollout [m]",
         lambda r: r.where_finite(r.proximity_learned[0]),
-        "min dist. learned [m]",
         aggregated=True,
     ),
     Metric(
         "min_distance_expert",
         "minimum distance between two robots over the expert rollout [m]",
         lambda r: r.proximity_expert[0],
-        "min dist. expert [m]",
     ),
     Metric(
-        "close_pairs_learned",
-        "robot pairs closer than collision_distance_m at least once, learned rollout",
+        "close_pairs",
+        "distinct robot pairs closer than collision_distance_m at least once, learned rollout",
         lambda r: r.where_finite(r.proximity_learned[1]),
-        "close pairs learned",
+        "close pairs",
         "count",
         aggregated=True,
     ),
     Metric(
-        "close_pairs_expert",
-        "robot pairs closer than collision_distance_m at least once, expert rollout",
+        "expert_close_pairs",
+        "distinct robot pairs closer than collision_distance_m at least once, expert rollout",
         lambda r: r.proximity_expert[1].double(),
-        "close pairs expert",
+        "expert close pairs",
         "count",
+        aggregated=True,
     ),
     Metric(
         "energy_nonincreasing",
@@ -198,8 +231,7 @@ METRIC_TABLE: list[Metric] = [
         "fraction of every 5th sample (and the last) with dH_θ/dt = ∇H_θ · [v, u] ≤ 0 in continuous time "
         "(relative tolerance energy_tolerance of Σ_i |∂H_θ/∂x_i · ẋ_i|), learned rollout",
         lambda r: r.where_finite(energy_rate_nonpositive_fraction(r.energy_rate, r.energy_tolerance)),
-        "dH/dt ≤ 0",
-        "percent",
+        kind="percent",
         aggregated=True,
     ),
     Metric(
@@ -211,7 +243,6 @@ METRIC_TABLE: list[Metric] = [
         "matching_residual",
         "mean over robots and every 5th sample (and the last) of ‖[(J − R)∇H]_p − v‖, learned rollout [m/s]",
         _residual,
-        "matching residual [m/s]",
     ),
     Metric(
         "diverged",

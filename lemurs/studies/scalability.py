@@ -41,7 +41,7 @@ from typing import Any, Sequence
 
 from lemurs.checkpoints import load_policy
 from lemurs.files import atomic_write_text
-from lemurs.studies.evaluate import DEFAULT_ROBOTS, REPORT_JSON, evaluate, steps_for_horizon
+from lemurs.studies.evaluate import REPORT_JSON, evaluate, steps_for_horizon
 from lemurs.studies.evaluation_inputs import EvaluationError
 from lemurs.studies.evaluation_report import jsonable
 from lemurs.studies.metric_table import aggregated_metrics
@@ -49,6 +49,9 @@ from lemurs.studies.metrics import DEFAULT_COLLISION_DISTANCE, DEFAULT_GOAL_TOLE
 from lemurs.studies.tables import format_table
 
 OUTPUT_DIR = "scalability"
+
+#: The test team sizes of the paper's scalability study (Fig. 3, right).
+SCALABILITY_ROBOTS = (4, 8, 16, 32, 64)
 
 
 def _sweep_entries(sweep_dir: Path) -> list[dict[str, Any]]:
@@ -168,7 +171,7 @@ def aggregate(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def scalability(
     sweep_dir: str | os.PathLike,
-    robots: Sequence[int] = DEFAULT_ROBOTS,
+    robots: Sequence[int] = SCALABILITY_ROBOTS,
     trials: int = 10,
     horizon: float | None = None,
     seed: int = 0,
@@ -321,15 +324,41 @@ def format_csv(rows: Sequence[dict[str, Any]]) -> str:
     return buffer.getvalue()
 
 
+#: The tables of the report, in order: (metric, title).
+REPORT_TABLES = (("interaction_ratio", "interaction ratio"), ("loss_per_robot", "test loss / n"))
+
+
+def _size_table(chosen: Sequence[dict[str, Any]], metric: str) -> list[dict[str, str]]:
+    """Rows: training n; columns: evaluation n; cells ``mean ± std (runs)`` of ``metric``."""
+    sizes = sorted({row["robots"] for row in chosen})
+    table = []
+    for train in sorted({row["train_robots"] for row in chosen}):
+        line = {"trained with n": str(train)}
+        for size in sizes:
+            match = [row for row in chosen if row["train_robots"] == train and row["robots"] == size]
+            cell = "–"
+            if match and match[0].get(f"{metric}_mean") is not None:
+                row = match[0]
+                cell = f"{row[f'{metric}_mean']:.3g} ± {row[f'{metric}_std']:.2g} ({row['runs']})"
+                if row["diverged_trials"]:
+                    cell += f", {row['diverged_trials']} diverged"
+            line[f"n = {size}"] = cell
+        table.append(line)
+    return table
+
+
 def format_markdown(result: dict[str, Any]) -> str:
-    """Test loss / n, mean ± std over seeds: one table per task and backbone (rows: training n)."""
+    """The interaction ratio and the test loss / n, mean ± std over seeds: per task and backbone
+    one table of each (rows: training n; columns: evaluation n)."""
 
     settings = result["settings"]
     lines = [
         f"# Scalability: {result['sweep_dir']}",
         "",
-        f"- test loss / n of each run's `{settings['checkpoint']}`, mean ± std over seeds (each run: the mean of "
-        f"{settings['trials']} trials, evaluation seed {settings['seed']})",
+        f"- each run's `{settings['checkpoint']}`, mean ± std over seeds (each run: the mean of "
+        f"{settings['trials']} trials, evaluation seed {settings['seed']}), under what the robots execute",
+        "- interaction ratio: the tracking error of the robots against the expert over that of the task's "
+        "no-interaction reference (1: no better than robots that ignore each other; 0: perfect imitation)",
         f"- runs evaluated: {len(result['runs'])}; without a result: {len(result['missing'])}"
         + (f"; only the runs matching `{settings['only']}`" if settings.get("only") else ""),
         "",
@@ -337,21 +366,9 @@ def format_markdown(result: dict[str, Any]) -> str:
     rows = result["rows"]
     for task, backbone in sorted({(row["task"], row["backbone"]) for row in rows}):
         chosen = [row for row in rows if row["task"] == task and row["backbone"] == backbone]
-        sizes = sorted({row["robots"] for row in chosen})
-        table = []
-        for train in sorted({row["train_robots"] for row in chosen}):
-            line = {"trained with n": str(train)}
-            for size in sizes:
-                match = [row for row in chosen if row["train_robots"] == train and row["robots"] == size]
-                cell = "–"
-                if match and match[0]["loss_per_robot_mean"] is not None:
-                    row = match[0]
-                    cell = f"{row['loss_per_robot_mean']:.3g} ± {row['loss_per_robot_std']:.2g} ({row['runs']})"
-                    if row["diverged_trials"]:
-                        cell += f", {row['diverged_trials']} diverged"
-                line[f"n = {size}"] = cell
-            table.append(line)
-        lines += [f"## {task} ({backbone})", "", format_table(table), ""]
+        lines += [f"## {task} ({backbone})", ""]
+        for metric, title in REPORT_TABLES:
+            lines += [f"{title}:", "", format_table(_size_table(chosen, metric)), ""]
     if not rows:
         lines += ["No run could be evaluated.", ""]
     if result["missing"]:
@@ -367,4 +384,4 @@ def format_markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["aggregate", "format_csv", "format_markdown", "scalability"]
+__all__ = ["SCALABILITY_ROBOTS", "aggregate", "format_csv", "format_markdown", "scalability"]

@@ -4,7 +4,8 @@
   (``ṗ = v, v̇ = u``) from seeded evaluation starts and returns the final distance to the
   goals: the validation metric that chooses the best checkpoint (``val_final_distance``);
   :func:`closed_loop_scores` adds the test loss per robot against the expert from the same
-  starts over the same 10 s (``val_tracking_loss``, the other closed-loop choice).
+  starts over the same 10 s (``val_tracking_loss``) and the interaction ratio
+  (``val_interaction_ratio``), the other closed-loop choices.
 * :func:`closed_loop_objective` scores a rollout by where it ends and how close its robots
   come: what ``lemurs finetune`` (:mod:`lemurs.training.finetune`) backpropagates through the
   whole 10 s.
@@ -21,7 +22,7 @@ import torch
 from torch import Tensor
 
 from lemurs.head import PortHamiltonianPolicy
-from lemurs.tasks.distances import final_goal_distance, trajectory_loss
+from lemurs.tasks.distances import final_goal_distance, tracking_error, trajectory_loss
 
 #: A visited state farther than this from every goal is not relabelled (a diverging rollout:
 #: the expert's windows from there would dominate the loss).
@@ -60,9 +61,11 @@ def closed_loop_objective(
 
 def closed_loop_scores(
     policy: PortHamiltonianPolicy, robots: int, trials: int = 10, seed: int = 0, steps: int | None = None
-) -> tuple[Tensor, Tensor]:
-    """Per trial: the mean final distance to the goal and the test loss per robot against the
-    expert from the same start (``+inf`` both where the rollout diverged).
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Per trial: the mean final distance to the goal, the test loss per robot against the
+    expert from the same start, and the interaction ratio (the tracking error of the
+    positions against the expert's over that of the task's no-interaction reference,
+    :func:`~lemurs.tasks.distances.tracking_error`); ``+inf`` all three where the rollout diverged.
 
     The policy is rolled out with ``robots`` robots for ``steps`` steps (default the task's
     ``K``, 10 s) under ``torch.no_grad`` from ``task.sample_evaluation_initial`` with a
@@ -84,12 +87,15 @@ def closed_loop_scores(
     with torch.no_grad():
         trajectory = policy.rollout(state, goal, steps, dynamics="robots")
         expert = task.simulate_expert(state, goal, steps).to(trajectory)
+        reference = task.simulate_expert(state, goal, steps, control=task.reference_control).to(trajectory)
     policy.train(was_training)
     distance, _ = final_goal_distance(trajectory, goal)
     finite = torch.isfinite(trajectory).all(dim=(0, 2, 3))
     diverged = torch.full_like(distance, float("inf"))
-    loss = trajectory_loss(torch.where(finite[None, :, None, None], trajectory, expert), expert)
-    return torch.where(finite, distance, diverged), torch.where(finite, loss, diverged)
+    kept = torch.where(finite[None, :, None, None], trajectory, expert)
+    loss = trajectory_loss(kept, expert)
+    ratio = tracking_error(kept, expert) / tracking_error(reference, expert).clamp(min=1e-12)
+    return torch.where(finite, distance, diverged), torch.where(finite, loss, diverged), torch.where(finite, ratio, diverged)
 
 
 def closed_loop_distance(

@@ -42,6 +42,8 @@ class LemursModule(pl.LightningModule):
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
         token_scale: squash the backbones' input tokens to at most this length (``None``: off).
+        force_scale: the potential's quadratic terms grow only linearly beyond this length, so
+            its forces stay bounded (``None``: off, plain squares).
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
             (pairwise keeps H continuous as a time-varying graph's edges change).
         cutoff_plateau: matched only, on distance-based graphs: the fraction of the range over
@@ -65,7 +67,9 @@ class LemursModule(pl.LightningModule):
             sizes, ``val_final_distance`` (the best checkpoint's metric with
             ``--best_by closed_loop``), and the test loss per robot against the expert from the
             same starts, ``val_tracking_loss_n{n}`` and ``val_tracking_loss``
-            (``--best_by closed_loop_tracking``). ``None``: the training size; ``[]``: off.
+            (``--best_by closed_loop_tracking``), and the interaction ratio,
+            ``val_interaction_ratio_n{n}`` and ``val_interaction_ratio``. ``None``: the training
+            size; ``[]``: off.
         closed_loop_trials: rollouts per size of that validation.
         relabel_every: every this many steps, roll the policy out and label windows from the
             states it visits with the expert (:class:`~lemurs.training.closed_loop.ExpertRelabelling`);
@@ -97,6 +101,7 @@ class LemursModule(pl.LightningModule):
         structure: Literal["matched", "paper"] = "matched",
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
         token_scale: Optional[PositiveFloat] = None,
+        force_scale: Optional[PositiveFloat] = None,
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
         cutoff_plateau: float = 0.5,
         damping_floor: float = 0.0,
@@ -133,6 +138,7 @@ class LemursModule(pl.LightningModule):
             structure=structure,
             anchor=anchor,
             token_scale=token_scale,
+            force_scale=force_scale,
             energy_context=energy_context,
             cutoff_plateau=cutoff_plateau,
             damping_floor=damping_floor,
@@ -272,13 +278,16 @@ class LemursModule(pl.LightningModule):
             self.best_val_loss = min(self.best_val_loss, float(loss)) if self.best_val_loss is not None else float(loss)
         if not self.closed_loop_robots:
             return
-        distances, losses = [], []
+        distances, losses, ratios = [], [], []
         for robots in self.closed_loop_robots:
-            distance, loss = closed_loop_scores(self.policy, robots, self.closed_loop_trials, seed=CLOSED_LOOP_SEED)
+            distance, loss, ratio = closed_loop_scores(self.policy, robots, self.closed_loop_trials, seed=CLOSED_LOOP_SEED)
+            self.log(f"val_interaction_ratio_n{robots}", ratio.mean(), on_step=False, on_epoch=True, sync_dist=True)
             self.log(f"val_final_distance_n{robots}", distance.mean(), on_step=False, on_epoch=True, sync_dist=True)
             self.log(f"val_tracking_loss_n{robots}", loss.mean(), on_step=False, on_epoch=True, sync_dist=True)
             distances.append(distance.mean())
             losses.append(loss.mean())
+            ratios.append(ratio.mean())
+        self.log("val_interaction_ratio", torch.stack(ratios).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
         self.log("val_final_distance", torch.stack(distances).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
         self.log("val_tracking_loss", torch.stack(losses).mean(), on_step=False, on_epoch=True, prog_bar=True, sync_dist=True)
 

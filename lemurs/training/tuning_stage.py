@@ -47,6 +47,9 @@ class ClosedLoopTuning:
         safe_distance: pairs closer than this [m] are penalised by the hinge.
         collision_weight: weight of the pair hinge.
         energy_weight: weight of the rises of H along the executed samples (0: off).
+        reach_weight: weight of the distance to the goals over the last ``tail`` seconds.
+        tracking_weight: weight of the squared distance to the expert's robots over the whole
+            rollout from the same starts (closed-loop imitation; 0: off).
         seed: seed of the starts.
         compile: roll out with the compiled head (``None``: on a fixed graph only, as
             ``lemurs finetune``).
@@ -60,6 +63,8 @@ class ClosedLoopTuning:
     safe_distance: float = DEFAULT_SAFE_DISTANCE
     collision_weight: float = 10.0
     energy_weight: float = 0.0
+    reach_weight: float = 1.0
+    tracking_weight: float = 0.0
     seed: int = 0
     compile: Optional[bool] = None
 
@@ -96,8 +101,8 @@ def tune_run(
     Each step's objective goes to every logger at step ``first_step + k`` (``k`` from 0: the
     step after the last training step's row). Both policies are
     scored by :func:`~lemurs.training.closed_loop.closed_loop_scores` at ``closed_loop_robots``
-    (the mean over sizes of the final distance and of the tracking loss, as ``val_final_distance``
-    and ``val_tracking_loss`` are). Nothing is written if the tuning fails.
+    (the mean over sizes of the interaction ratio, the final distance and the tracking loss,
+    as ``val_interaction_ratio``, ``val_final_distance`` and ``val_tracking_loss`` are). Nothing is written if the tuning fails.
     """
     begin = time.perf_counter()
     imitation = load_policy(best_checkpoint)
@@ -127,9 +132,10 @@ def tune_run(
     for name, candidate in (("imitation", imitation), ("tuned", load_policy(out))):
         scores = [closed_loop_scores(candidate, size, closed_loop_trials, seed=closed_loop_seed) for size in closed_loop_robots]
         if scores:
-            distances = {str(size): float(d.mean()) for size, (d, _) in zip(closed_loop_robots, scores)}
+            distances = {str(size): float(d.mean()) for size, (d, _, _) in zip(closed_loop_robots, scores)}
+            record[f"{name}_interaction_ratio"] = finite_or_none(sum(float(ratio.mean()) for _, _, ratio in scores) / len(scores))
             record[f"{name}_final_distance"] = finite_or_none(sum(distances.values()) / len(scores))
-            record[f"{name}_tracking_loss"] = finite_or_none(sum(float(loss.mean()) for _, loss in scores) / len(scores))
+            record[f"{name}_tracking_loss"] = finite_or_none(sum(float(loss.mean()) for _, loss, _ in scores) / len(scores))
             record[f"{name}_final_distance_per_robots"] = {size: finite_or_none(d) for size, d in distances.items()}
     record["wall_time_s"] = round(time.perf_counter() - begin, 3)
     return record
