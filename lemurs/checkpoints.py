@@ -64,6 +64,8 @@ def load_policy(path: str | os.PathLike, compile: bool = False) -> PortHamiltoni
     config = dict(checkpoint["hyper_parameters"]["policy_config"])
     # checkpoints written before the matched structure existed hold the paper's head
     config.setdefault("structure", "paper")
+    if config.pop("token_scale", None) is not None:
+        raise CheckpointError(f"checkpoint {str(path)!r} was trained with squashed tokens (token_scale), which lemurs no longer has")
     policy = create_policy(**config, compile=compile)
     weights = {k[len(PREFIX) :]: v for k, v in checkpoint["state_dict"].items() if k.startswith(PREFIX)}
     missing, unexpected = policy.load_state_dict(weights, strict=False)

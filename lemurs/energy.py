@@ -124,12 +124,6 @@ def bounded_square(features: Tensor, scale: float | None) -> Tensor:
     return 2.0 * scale**2 * (torch.sqrt(1.0 + (features / scale).pow(2)) - 1.0)
 
 
-def squash_tokens(features: Tensor, scale: float) -> Tensor:
-    """``X / sqrt(1 + ‖X‖²/c²)`` per token (``[N, S, F]``): direction kept, norm below ``c``
-    (``token_scale`` of :class:`~lemurs.head.PortHamiltonianPolicy`)."""
-    return features * torch.rsqrt(1.0 + features.pow(2).sum(-1, keepdim=True) / scale**2)
-
-
 def pairwise_encoding(encoder: torch.nn.Module, tokens: TokenSet) -> Tensor:
     """H encodings with ``energy_context="pairwise"``: slot 0 from the self token alone, slot
     ``s`` from the set (self, member ``s``), so a member entering or leaving changes no other

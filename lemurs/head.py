@@ -36,7 +36,7 @@ from torch import Tensor, nn
 from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
-from lemurs.energy import EnergyTokens, bounded_square, matched_energy_tokens, pairwise_encoding, paper_energy_tokens, squash_tokens
+from lemurs.energy import EnergyTokens, bounded_square, matched_energy_tokens, pairwise_encoding, paper_energy_tokens
 from lemurs.neighbourhood import CUTOFF_PLATEAU, expand_hops, gather_rows, live_edge_weights, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
 from lemurs.tasks import Task, create_task
@@ -96,11 +96,6 @@ class PortHamiltonianPolicy(nn.Module):
         adjoint: integrate gradients with ``odeint_adjoint`` instead of backpropagating
             through the solver (note: with Euler this is not the discrete gradient).
         norm_offset: δ of the smoothed norms in the H tokens.
-        token_scale: ``None`` (default) the backbones read the tokens as they are; a length
-            ``c`` (metres) squashes every token the three backbones read to
-            ``X / sqrt(1 + ‖X‖²/c²)`` (direction kept, size at most ``c``), so a team far larger
-            than the training one feeds them no larger inputs than they were trained on. The
-            energy's quadratic features and anchors stay unsquashed.
         force_scale: ``None`` (default) the potential's quadratic terms are ``M q²``; a length
             ``c`` (metres) makes each ``M · 2c² (sqrt(1 + q²/c²) − 1)`` (:func:`bounded_square`):
             ``M q²`` near the goal layout, linear in ``|q|`` beyond ``c``, so the learned forces
@@ -143,7 +138,6 @@ class PortHamiltonianPolicy(nn.Module):
         atol: float = 1e-7,
         structure: str = "matched",
         anchor: str | None = None,
-        token_scale: float | None = None,
         force_scale: float | None = None,
         energy_context: str = "neighbourhood",
         cutoff_plateau: float = CUTOFF_PLATEAU,
@@ -171,9 +165,6 @@ class PortHamiltonianPolicy(nn.Module):
         self.solver = _check_choice("solver", solver, SOLVERS)
         self.adjoint = adjoint
         self.norm_offset = norm_offset
-        if token_scale is not None and not token_scale > 0:
-            raise ValueError(f"token_scale must be a positive length or None, got {token_scale!r}")
-        self.token_scale = None if token_scale is None else float(token_scale)
         if force_scale is not None and not force_scale > 0:
             raise ValueError(f"force_scale must be a positive length or None, got {force_scale!r}")
         self.force_scale = None if force_scale is None else float(force_scale)
@@ -230,7 +221,6 @@ class PortHamiltonianPolicy(nn.Module):
             "solver": self.solver,
             "adjoint": self.adjoint,
             "norm_offset": self.norm_offset,
-            "token_scale": self.token_scale,
             "force_scale": self.force_scale,
             "energy_context": self.energy_context,
             "cutoff_plateau": self.cutoff_plateau,
@@ -339,10 +329,6 @@ class PortHamiltonianPolicy(nn.Module):
         else:
             anchor = self.anchor if self.task.goal_layout or self.anchor == "none" else "self"
             energy = matched_energy_tokens(rj, member_state, member_goal, anchor, self.task.communication_range, self.norm_offset, self.cutoff_plateau)
-        if self.token_scale is not None:
-            rj = rj.with_features(squash_tokens(rj.features, self.token_scale))
-            if energy is not None:
-                energy.tokens = energy.tokens.with_features(squash_tokens(energy.tokens.features, self.token_scale))
         return rj, energy
 
     def _check_state(self, state: Tensor, goal: Tensor) -> None:

@@ -165,15 +165,14 @@ def test_quickstart_is_self_attention_on_fixed_swapping_with_four_robots(capsys)
 
 
 @pytest.mark.slow
-def test_quickstart_ends_near_the_goals_in_closed_loop(tmp_path: Path) -> None:
+def test_quickstart_follows_the_expert_in_closed_loop(tmp_path: Path) -> None:
     """The real quickstart (minutes on 2 CPU cores): run with ``pytest -m slow``.
 
-    Its best checkpoint is chosen by the closed-loop validation, how closely the executed 10 s
-    closed loop follows the expert at n = 4 and 12 (``val_tracking_loss``; measured 0.40 for
-    seed 0, against about 2.2 for the untrained policy), then tuned on the closed loop for 20
-    steps. Evaluated on other starts the tuned policy ends near the goals (measured over three
-    seeds 0.028 / 0.035 m at n = 4 / 12; expert 0.046 / 0.085 m), nearer at n = 12 than
-    ``best.ckpt`` (0.077 m), and its window loss is well below the untrained one.
+    Its best checkpoint is chosen by how closely the executed 10 s closed loop follows the
+    expert at n = 4 and 12 (``val_tracking_loss``). Evaluated on other starts it follows the
+    expert better than robots that ignore each other (interaction ratio measured 0.46–0.51 /
+    0.56–0.60 at n = 4 / 12 over seeds 0–2), ends near the goals and has no more close pairs
+    than the expert.
     """
     summary = fit(["--config", str(CONFIGS / "quickstart.yaml"), "--run_root", str(tmp_path), "--wandb_mode", "disabled"])
     assert summary["status"] == "completed" and summary["best_by"] == "val_tracking_loss"
@@ -182,9 +181,9 @@ def test_quickstart_ends_near_the_goals_in_closed_loop(tmp_path: Path) -> None:
     from lemurs.studies.evaluate import evaluate
 
     run_dir = Path(summary["run_dir"])
-    finals = {}
-    for name in ("best.ckpt", "tuned.ckpt"):
-        report = evaluate(run_dir / "checkpoints" / name, robots=[4, 12], trials=10, write=False, progress=False)
-        finals[name] = [record["metrics"]["final_distance_learned"]["mean"] for record in report["team_sizes"]]
-    assert finals["tuned.ckpt"][0] <= 0.1 and finals["tuned.ckpt"][1] <= 0.1, finals
-    assert finals["tuned.ckpt"][1] < finals["best.ckpt"][1], finals
+    assert not (run_dir / "checkpoints" / "tuned.ckpt").exists()  # no tuning stage
+    report = evaluate(run_dir / "checkpoints" / "best.ckpt", robots=[4, 12], trials=10, write=False, progress=False)
+    for record in report["team_sizes"]:
+        assert record["interaction_ratio"] <= 0.7, record["robots"]
+        assert record["metrics"]["final_distance_learned"]["mean"] <= 0.2, record["robots"]
+        assert record["close_pairs"] <= record["expert_close_pairs"], record["robots"]

@@ -65,8 +65,6 @@ def check_finetune_options(
     safe_distance: float,
     collision_weight: float,
     energy_weight: float,
-    reach_weight: float = 1.0,
-    tracking_weight: float = 0.0,
     **_: Any,
 ) -> None:
     """Raise :class:`FinetuneError` naming the first option :func:`finetune` cannot run with."""
@@ -76,11 +74,7 @@ def check_finetune_options(
     for name, value in (("lr", lr), ("tail", tail), ("safe_distance", safe_distance)):
         if not value > 0:
             raise FinetuneError(f"{name} must be positive, got {value!r}")
-    weights = (
-        ("collision_weight", collision_weight), ("energy_weight", energy_weight), ("reach_weight", reach_weight),
-        ("tracking_weight", tracking_weight),
-    )  # fmt: skip
-    for name, value in weights:
+    for name, value in (("collision_weight", collision_weight), ("energy_weight", energy_weight)):
         if not value >= 0:
             raise FinetuneError(f"{name} must be non-negative, got {value!r}")
     if not robots:
@@ -108,8 +102,6 @@ def finetune(
     safe_distance: float = DEFAULT_SAFE_DISTANCE,
     collision_weight: float = 10.0,
     energy_weight: float = 0.0,
-    reach_weight: float = 1.0,
-    tracking_weight: float = 0.0,
     seed: int = 0,
     progress: bool = False,
 ) -> list[dict[str, float]]:
@@ -117,16 +109,12 @@ def finetune(
 
     Each step draws ``trials`` training starts (``task.sample_initial``) per team size in
     ``robots``, rolls them out for the task's ``K`` steps with gradients, and takes one Adam
-    step on the sum over sizes of :func:`closed_loop_objective` with its reach term weighted by
-    ``reach_weight``, plus ``tracking_weight`` times the closed-loop imitation term
-    ``mean over samples, trials and robots of ‖p_i(t) − p_i^expert(t)‖²`` (the expert rolled
-    out from the same starts), plus ``energy_weight`` times :func:`energy_rises`, the rises of
-    ``H_θ`` along the executed samples, where it is positive.
+    step on the sum over sizes of :func:`closed_loop_objective` (plus ``energy_weight`` times
+    :func:`energy_rises`, the rises of ``H_θ`` along the executed samples, where it is positive).
     """
     check_finetune_options(
         policy, steps=steps, lr=lr, robots=robots, trials=trials, tail=tail, safe_distance=safe_distance,
-        collision_weight=collision_weight, energy_weight=energy_weight, reach_weight=reach_weight,
-        tracking_weight=tracking_weight,
+        collision_weight=collision_weight, energy_weight=energy_weight,
     )  # fmt: skip
     generator = torch.Generator().manual_seed(int(seed))
     optimizer = torch.optim.Adam(policy.parameters(), lr=lr)
@@ -142,14 +130,9 @@ def finetune(
             state, goal = task.sample_initial(trials, generator)
             trajectory = policy.rollout(state, goal, int(task.samples), dynamics="robots")
             tail_samples = max(1, round(tail / task.step))
-            _, reach, collide = closed_loop_objective(trajectory, goal, tail_samples, safe_distance, collision_weight)
-            objective = reach_weight * reach + collision_weight * collide
-            if tracking_weight > 0:
-                with torch.no_grad():
-                    expert = task.simulate_expert(state, goal, int(task.samples)).to(trajectory)
-                tracking = (trajectory[1:, ..., :2] - expert[1:, ..., :2]).pow(2).sum(-1).mean()
-                objective = objective + tracking_weight * tracking
-                parts[f"tracking_n{size}"] = float(tracking.detach())
+            objective, reach, collide = closed_loop_objective(
+                trajectory, goal, tail_samples, safe_distance, collision_weight
+            )
             if energy_weight > 0:
                 rises = energy_rises(policy, trajectory, goal)
                 objective = objective + energy_weight * rises
@@ -192,8 +175,6 @@ def build_parser() -> VerbParser:
     parser.add_argument("--safe-distance", "--safe_distance", dest="safe_distance", type=float, default=DEFAULT_SAFE_DISTANCE, metavar="M", help=f"pairs closer than this are penalised (default {DEFAULT_SAFE_DISTANCE} m)")
     parser.add_argument("--collision-weight", "--collision_weight", dest="collision_weight", type=float, default=10.0, help="weight of the pair hinge (default 10)")
     parser.add_argument("--energy-weight", "--energy_weight", dest="energy_weight", type=float, default=0.0, help="weight of the rises of H along the executed samples (default 0: off)")
-    parser.add_argument("--reach-weight", "--reach_weight", dest="reach_weight", type=float, default=1.0, help="weight of the distance to the goals over the last --tail seconds (default 1)")
-    parser.add_argument("--tracking-weight", "--tracking_weight", dest="tracking_weight", type=float, default=0.0, help="weight of the squared distance to the expert's robots over the whole rollout, from the same starts (default 0: off)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the starts (default 0)")
     parser.add_argument(
         "--compile", action=argparse.BooleanOptionalAction, default=None,
@@ -228,8 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         options: dict[str, Any] = {
             "steps": args.steps, "lr": args.lr, "robots": list(args.robots), "trials": args.trials, "tail": args.tail,
             "safe_distance": args.safe_distance, "collision_weight": args.collision_weight,
-            "energy_weight": args.energy_weight, "reach_weight": args.reach_weight,
-            "tracking_weight": args.tracking_weight, "seed": args.seed,
+            "energy_weight": args.energy_weight, "seed": args.seed,
         }  # fmt: skip
         history = finetune(policy, progress=True, **options)
     except (CheckpointError, FinetuneError, OSError) as error:

@@ -41,7 +41,6 @@ class LemursModule(pl.LightningModule):
             ``"paper"`` (the paper's head, method §3).
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
-        token_scale: squash the backbones' input tokens to at most this length (``None``: off).
         force_scale: the potential's quadratic terms grow only linearly beyond this length, so
             its forces stay bounded (``None``: off, plain squares).
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
@@ -100,7 +99,6 @@ class LemursModule(pl.LightningModule):
         backbone_options: Optional[dict[str, Any]] = None,
         structure: Literal["matched", "paper"] = "matched",
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
-        token_scale: Optional[PositiveFloat] = None,
         force_scale: Optional[PositiveFloat] = None,
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
         cutoff_plateau: float = 0.5,
@@ -137,7 +135,6 @@ class LemursModule(pl.LightningModule):
             backbone_options=dict(backbone_options or {}),
             structure=structure,
             anchor=anchor,
-            token_scale=token_scale,
             force_scale=force_scale,
             energy_context=energy_context,
             cutoff_plateau=cutoff_plateau,

@@ -47,9 +47,6 @@ class ClosedLoopTuning:
         safe_distance: pairs closer than this [m] are penalised by the hinge.
         collision_weight: weight of the pair hinge.
         energy_weight: weight of the rises of H along the executed samples (0: off).
-        reach_weight: weight of the distance to the goals over the last ``tail`` seconds.
-        tracking_weight: weight of the squared distance to the expert's robots over the whole
-            rollout from the same starts (closed-loop imitation; 0: off).
         seed: seed of the starts.
         compile: roll out with the compiled head (``None``: on a fixed graph only, as
             ``lemurs finetune``).
@@ -63,8 +60,6 @@ class ClosedLoopTuning:
     safe_distance: float = DEFAULT_SAFE_DISTANCE
     collision_weight: float = 10.0
     energy_weight: float = 0.0
-    reach_weight: float = 1.0
-    tracking_weight: float = 0.0
     seed: int = 0
     compile: Optional[bool] = None
 
