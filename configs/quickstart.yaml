@@ -25,6 +25,7 @@ model:
   anchor: deviation          # U = 0 and u = 0 with every robot on its goal
   own_gains: true            # every robot's own learned spring to its goal and damping
   damping_floor: 0.5         # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
+  pair_force: 2.0            # learned neighbour forces no potential makes, each component ≤ 2 m/s² (method §3.1)
   j_form: null
   hops: 1
   dynamics: robots

@@ -54,6 +54,10 @@ def run_policy_checkpoint(checkpoint_dir: str | os.PathLike) -> Path:
     return tuned if tuned.is_file() else checkpoint_dir / BEST_CHECKPOINT
 
 
+#: Policy options that were removed; a checkpoint that has them off still loads.
+REMOVED_OPTIONS = ("token_scale", "force_scale")
+
+
 def load_policy(path: str | os.PathLike, compile: bool = False) -> PortHamiltonianPolicy:
     """The policy stored in ``path``, in eval mode, on the CPU.
 
@@ -64,8 +68,9 @@ def load_policy(path: str | os.PathLike, compile: bool = False) -> PortHamiltoni
     config = dict(checkpoint["hyper_parameters"]["policy_config"])
     # checkpoints written before the matched structure existed hold the paper's head
     config.setdefault("structure", "paper")
-    if config.pop("token_scale", None) is not None:
-        raise CheckpointError(f"checkpoint {str(path)!r} was trained with squashed tokens (token_scale), which lemurs no longer has")
+    for removed in REMOVED_OPTIONS:  # options measured as no help and removed; off (None) loads as before
+        if config.pop(removed, None) is not None:
+            raise CheckpointError(f"checkpoint {str(path)!r} was trained with {removed}, an option lemurs no longer has")
     policy = create_policy(**config, compile=compile)
     weights = {k[len(PREFIX) :]: v for k, v in checkpoint["state_dict"].items() if k.startswith(PREFIX)}
     missing, unexpected = policy.load_state_dict(weights, strict=False)

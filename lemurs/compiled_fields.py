@@ -70,7 +70,8 @@ def closed_loop_field(
     tokens = TokenSet(features, mask, member, edge_weight, batch, robots)
     flat_gradient = gradient.reshape(-1, STATE)
     interconnection = policy.apply_interconnection(policy.j_encoder(tokens), tokens, flat_gradient)
-    flow = (interconnection - policy.apply_dissipation(policy.r_encoder(tokens), tokens, flat_gradient)).view_as(state)
+    flow = interconnection - policy.apply_dissipation(policy.r_encoder(tokens), tokens, flat_gradient)
+    flow = policy.add_pair_forces(flow, tokens).view_as(state)
     if dynamics == "desired":
         return flow
     return torch.cat([state[..., VELOCITY:], flow[..., VELOCITY:]], dim=-1)
@@ -240,7 +241,8 @@ def grouped_field(
 
     flat_gradient = gradient.reshape(-1, STATE)
     interconnection = policy.apply_interconnection(encode(policy.j_encoder), tokens, flat_gradient)
-    flow = (interconnection - policy.apply_dissipation(encode(policy.r_encoder), tokens, flat_gradient)).view_as(state)
+    flow = interconnection - policy.apply_dissipation(encode(policy.r_encoder), tokens, flat_gradient)
+    flow = policy.add_pair_forces(flow, tokens).view_as(state)
     if dynamics == "desired":
         return flow
     return torch.cat([state[..., VELOCITY:], flow[..., VELOCITY:]], dim=-1)

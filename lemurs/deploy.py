@@ -107,10 +107,8 @@ class RobotController:
             j_encoding = policy.j_encoder(rj)
             general = policy.j_form == "general"
             self.z_j = policy.interconnection_block(j_encoding)[0] if general else j_encoding[0]
-            bound = policy.velocity_bound(rj)  # force_scale: the same scaling as the centralised head
-            if bound is not None:
-                self.z_r = self.z_r * bound[0, :, None, None]
-                self.z_j = self.z_j * (bound[0, :, None, None] if general else bound[0, :, None])
+            # the pair port's force on this robot, from the neighbour states it already has
+            self.pair_force = None if policy.pair_port is None else policy.pair_port(rj)[0]
         self.order = order
         self.own_energy_gradient = energy_gradient[0]
         outgoing = {}
@@ -161,7 +159,7 @@ class RobotController:
             if j in self.j_blocks:
                 block = block + self.j_blocks[j]
             flow = flow + block @ gradient
-        return flow[2:]
+        return flow[2:] if self.pair_force is None else flow[2:] + self.pair_force
 
 
 class DistributedTeam:

@@ -114,16 +114,6 @@ def matched_energy_tokens(
     return EnergyTokens(tokens.with_features(features), quadratic, mask & ~anchored, kinetic, slot_weight, own_offset)
 
 
-def bounded_square(features: Tensor, scale: float | None) -> Tensor:
-    """``q²`` (``scale`` ``None``), else ``2c² (sqrt(1 + q²/c²) − 1)`` elementwise: ``q²`` for
-    ``|q| ≪ c``, ``2c|q|`` for ``|q| ≫ c``, so its slope ``2q / sqrt(1 + q²/c²)`` is below ``2c``
-    (``force_scale`` of :class:`~lemurs.head.PortHamiltonianPolicy`). Non-negative, zero with
-    zero slope at ``q = 0``."""
-    if scale is None:
-        return features.pow(2)
-    return 2.0 * scale**2 * (torch.sqrt(1.0 + (features / scale).pow(2)) - 1.0)
-
-
 def pairwise_encoding(encoder: torch.nn.Module, tokens: TokenSet) -> Tensor:
     """H encodings with ``energy_context="pairwise"``: slot 0 from the self token alone, slot
     ``s`` from the set (self, member ``s``), so a member entering or leaving changes no other

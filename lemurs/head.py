@@ -36,9 +36,10 @@ from torch import Tensor, nn
 from torchdiffeq import odeint, odeint_adjoint
 
 from lemurs.backbones import BACKBONES, Backbone, TokenSet, backbone_class, create_backbone
-from lemurs.energy import EnergyTokens, bounded_square, matched_energy_tokens, pairwise_encoding, paper_energy_tokens
+from lemurs.energy import EnergyTokens, matched_energy_tokens, pairwise_encoding, paper_energy_tokens
 from lemurs.neighbourhood import CUTOFF_PLATEAU, expand_hops, gather_rows, live_edge_weights, relative_from_members
 from lemurs.operators import dense_operators, laplacian_apply, skew_apply
+from lemurs.pair_port import PairForce
 from lemurs.tasks import Task, create_task
 from lemurs.vector_field import ClosedLoop, Evaluation, euler_rollout
 from lemurs.width_groups import encode, grouped_energies
@@ -96,13 +97,10 @@ class PortHamiltonianPolicy(nn.Module):
         adjoint: integrate gradients with ``odeint_adjoint`` instead of backpropagating
             through the solver (note: with Euler this is not the discrete gradient).
         norm_offset: δ of the smoothed norms in the H tokens.
-        force_scale: ``None`` (default) the potential's quadratic terms are ``M q²``; a length
-            ``c`` (metres) makes each ``M · 2c² (sqrt(1 + q²/c²) − 1)`` (:func:`bounded_square`):
-            ``M q²`` near the goal layout, linear in ``|q|`` beyond ``c``, so the learned forces
-            stay bounded however far a large team's robots start from it; matched: ``R_vv``'s and
-            ``J_vv``'s learned blocks are scaled down with the velocities (:meth:`velocity_bound`),
-            so the learned velocity forces stay bounded too. The own spring and damper
-            (``own_gains``, ``damping_floor``) stay linear.
+        pair_force: matched only: ``None`` (default) no pair port; a bound ``F`` [m/s²] adds
+            learned forces from each neighbour's relative state, each component below ``F``
+            (:mod:`lemurs.pair_port`): forces no potential makes. The closed loop is then
+            passive with respect to that port, not dissipative (method §3.2).
         energy_context: what the H backbone sees for each slot's encodings:
             ``"neighbourhood"`` (default) the ego's whole token set; ``"pairwise"`` the self
             token alone for the self slot and (self, member) for each neighbour slot, so a
@@ -138,7 +136,7 @@ class PortHamiltonianPolicy(nn.Module):
         atol: float = 1e-7,
         structure: str = "matched",
         anchor: str | None = None,
-        force_scale: float | None = None,
+        pair_force: float | None = None,
         energy_context: str = "neighbourhood",
         cutoff_plateau: float = CUTOFF_PLATEAU,
         damping_floor: float = 0.0,
@@ -165,9 +163,6 @@ class PortHamiltonianPolicy(nn.Module):
         self.solver = _check_choice("solver", solver, SOLVERS)
         self.adjoint = adjoint
         self.norm_offset = norm_offset
-        if force_scale is not None and not force_scale > 0:
-            raise ValueError(f"force_scale must be a positive length or None, got {force_scale!r}")
-        self.force_scale = None if force_scale is None else float(force_scale)
         self.energy_context = _check_choice("energy context", energy_context, ENERGY_CONTEXTS)
         if isinstance(cutoff_plateau, bool) or not isinstance(cutoff_plateau, (int, float)) or not 0 <= cutoff_plateau < 1:
             raise ValueError(f"cutoff_plateau must be a fraction of the range in [0, 1), got {cutoff_plateau!r}")
@@ -181,6 +176,9 @@ class PortHamiltonianPolicy(nn.Module):
         if self.own_gains:  # k = c = 0.5 at initialisation
             self.own_stiffness_raw = nn.Parameter(torch.tensor(OWN_GAIN_INIT))
             self.own_damping_raw = nn.Parameter(torch.tensor(OWN_GAIN_INIT))
+        if pair_force is not None and self.structure != "matched":
+            raise ValueError("pair_force needs structure 'matched'")
+        self.pair_port = None if pair_force is None else PairForce(pair_force)
         self.rtol, self.atol = rtol, atol
         self.compile_enabled = bool(compile)
         j_width = 1 if self.j_form == "gyrator" else R_WIDTH
@@ -221,7 +219,7 @@ class PortHamiltonianPolicy(nn.Module):
             "solver": self.solver,
             "adjoint": self.adjoint,
             "norm_offset": self.norm_offset,
-            "force_scale": self.force_scale,
+            "pair_force": None if self.pair_port is None else self.pair_port.bound,
             "energy_context": self.energy_context,
             "cutoff_plateau": self.cutoff_plateau,
             "damping_floor": self.damping_floor,
@@ -350,7 +348,7 @@ class PortHamiltonianPolicy(nn.Module):
         pairwise = self.energy_context == "pairwise"
         encoding = pairwise_encoding(self.h_encoder, energy.tokens) if pairwise else encode(self.h_encoder, energy.tokens)
         weight = energy.weight.unsqueeze(-1)
-        quadratic = (encoding[..., :H_QUADRATIC].pow(2) * bounded_square(energy.quadratic, self.force_scale) * weight).sum((1, 2))
+        quadratic = (encoding[..., :H_QUADRATIC].pow(2) * energy.quadratic.pow(2) * weight).sum((1, 2))
         potential_weight = weight * energy.potential.unsqueeze(-1).to(encoding.dtype)
         potential = (encoding[..., H_QUADRATIC:].pow(2) * potential_weight).sum((1, 2))
         total = quadratic + potential + energy.kinetic
@@ -358,16 +356,13 @@ class PortHamiltonianPolicy(nn.Module):
             total = total + 0.5 * self.own_stiffness() * energy.own_offset.pow(2).sum(-1)
         return total
 
-    def velocity_bound(self, tokens: TokenSet) -> Tensor | None:
-        """With ``force_scale`` c (matched): ``s = 1 / sqrt(1 + ‖Δv‖²/c²)`` per token ``[N, S]``, Δv
-        the token's velocity features (the ego's own velocity for the self token, the velocity
-        difference for a neighbour's, both symmetric in the pair). ``R_vv``'s learned edge
-        weights and ``J_vv``'s blocks are scaled by it, so their forces on the velocities stay
-        below c times the encodings' size however fast the robots move (R stays PSD, J skew).
-        ``None`` without ``force_scale``."""
-        if self.force_scale is None or not self.matched:
-            return None
-        return torch.rsqrt(1.0 + tokens.features[..., VELOCITY:STATE].pow(2).sum(-1) / self.force_scale**2)
+    def add_pair_forces(self, flow: Tensor, tokens: TokenSet) -> Tensor:
+        """``flow`` (flat ``[N, 4]``) plus the pair port's forces on its velocity rows
+        (``pair_force``, :mod:`lemurs.pair_port`); ``flow`` itself without the port."""
+        if self.pair_port is None:
+            return flow
+        force = self.pair_port(tokens)
+        return flow + torch.cat([torch.zeros_like(force), force], dim=-1)
 
     def dissipation_factor(self, encoding: Tensor) -> Tensor:
         """``B_ij`` per token: ``[N, S, 4, 4]`` (paper) or ``[N, S, 2, 8]`` (matched, velocity block)."""
@@ -391,9 +386,6 @@ class PortHamiltonianPolicy(nn.Module):
         factor = self.dissipation_factor(encoding)
         if not self.matched:
             return laplacian_apply(factor, tokens, gradient)
-        bound = self.velocity_bound(tokens)
-        if bound is not None:  # Z_ij = s_ij B Bᵀ: still PSD
-            factor = factor * bound.sqrt()[..., None, None]
         velocity = laplacian_apply(factor, tokens, gradient[:, VELOCITY:])
         if self.damping_floor or self.own_gains:
             velocity = velocity + self.own_damping() * gradient[:, VELOCITY:]
@@ -412,13 +404,11 @@ class PortHamiltonianPolicy(nn.Module):
                 return z * torch.cat([gradient[:, 2:], -gradient[:, :2]], dim=-1)
             return skew_apply(self.interconnection_block(encoding), tokens, gradient)
         position, velocity = gradient[:, :VELOCITY], gradient[:, VELOCITY:]
-        bound = self.velocity_bound(tokens)
         if self.j_form == "gyrator":
-            z = encoding[:, 0, :1] if bound is None else encoding[:, 0, :1] * bound[:, :1]
+            z = encoding[:, 0, :1]
             coupled = z * torch.stack([velocity[:, 1], -velocity[:, 0]], dim=-1)
         else:
-            block = self.interconnection_block(encoding)
-            coupled = skew_apply(block if bound is None else block * bound[..., None, None], tokens, velocity)
+            coupled = skew_apply(self.interconnection_block(encoding), tokens, velocity)
         return torch.cat([velocity, coupled - position], dim=-1)
 
     # -- evaluation --------------------------------------------------------------------
@@ -453,6 +443,7 @@ class PortHamiltonianPolicy(nn.Module):
         flow = self.apply_interconnection(j_encoding, rj_tokens, flat_gradient) - self.apply_dissipation(
             r_encoding, rj_tokens, flat_gradient
         )
+        flow = self.add_pair_forces(flow, rj_tokens)
         return Evaluation(flow.view_as(state), gradient, energy, rj_tokens, r_encoding, j_encoding)
 
     def control(self, state: Tensor, goal: Tensor) -> Tensor:

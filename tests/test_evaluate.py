@@ -277,6 +277,22 @@ def test_task_mismatch_is_a_clear_error(checkpoint: Path, capsys: pytest.Capture
     assert len(error.splitlines()) == 1 and "not 'flocking'" in error
 
 
+def test_checkpoints_with_a_removed_option_load_when_it_was_off(tmp_path: Path) -> None:
+    from lemurs.checkpoints import REMOVED_OPTIONS, load_policy
+
+    path = tmp_path / "policy.ckpt"
+    save_policy(lemurs.create_policy("self_attention", "fixed_swapping", robots=4), path)
+    stored = torch.load(path, weights_only=False)
+    for option in REMOVED_OPTIONS:
+        stored["hyper_parameters"]["policy_config"][option] = None
+    torch.save(stored, path)
+    assert load_policy(path).config["backbone"] == "self_attention"
+    stored["hyper_parameters"]["policy_config"][REMOVED_OPTIONS[0]] = 4.0
+    torch.save(stored, path)
+    with pytest.raises(CheckpointError, match=f"trained with {REMOVED_OPTIONS[0]}, an option lemurs no longer has"):
+        load_policy(path)
+
+
 def test_missing_and_corrupt_checkpoints_are_clear_errors(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     missing = tmp_path / "nothing.ckpt"
     with pytest.raises(CheckpointError, match="does not exist"):

@@ -176,50 +176,6 @@ def test_anchors_hand_worked(anchor):
     assert energy.item() == pytest.approx(expected, rel=1e-12)
 
 
-def constant_energy_policy(**options) -> lemurs.PortHamiltonianPolicy:
-    """Two robots on the fixed ring whose H backbone's encodings are all 1."""
-    policy = lemurs.create_policy("self_attention", create_task("fixed_swapping", robots=2), structure="matched", **options)
-    policy = policy.double()
-    ones = torch.ones(25, dtype=torch.float64)
-
-    class Constant(torch.nn.Module):
-        def forward(self, tokens):
-            return ones.expand(*tokens.features.shape[:2], 25)
-
-    policy.h_encoder = Constant()
-    return policy
-
-
-def test_force_scale_bounds_the_potential_hand_worked():
-    """``force_scale`` c: each quadratic feature q counts 2c² (sqrt(1 + q²/c²) − 1) instead of q²
-    (the deviation anchor's hand case above), and at rest the force on a robot 1 km from its
-    goal is below 2c per feature it enters (10 here), where plain squares give about 2 000."""
-    c = 0.5
-    policy = constant_energy_policy(force_scale=c)
-    goal = torch.tensor([[[1.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0]]], dtype=torch.float64)
-    state = torch.tensor([[[1.5, 0.0, 0.3, 0.4], [-1.0, 1.0, 0.0, 0.0]]], dtype=torch.float64)
-    delta = 1e-3
-
-    def bounded(q: float) -> float:
-        return 2 * c**2 * ((1 + (q / c) ** 2) ** 0.5 - 1)
-
-    norms = ((2.5**2 + 1.0 + delta) ** 0.125, (2.5**2 + 1.0 + delta) ** 0.5)
-    goal_norms = ((4.0 + delta) ** 0.125, (4.0 + delta) ** 0.5)
-    self_terms = bounded(0.5) + bounded(1.0)  # offsets (0.5, 0) and (0, 1)
-    pair_term = bounded(0.5) + bounded(-1.0) + sum(bounded(a - b) for a, b in zip(norms, goal_norms))
-    expected = 0.5 * (0.3**2 + 0.4**2) + self_terms + 2 * pair_term
-    with torch.no_grad():
-        assert policy.energy(state, goal).item() == pytest.approx(expected, rel=1e-12)
-    far = torch.tensor([[[1001.0, 0.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0]]], dtype=torch.float64)
-    with torch.no_grad():
-        bounded_force = policy.control(far, goal)[0, 0].norm().item()
-        plain_force = constant_energy_policy().control(far, goal)[0, 0].norm().item()
-    assert bounded_force <= 10 * 2 * c
-    assert plain_force > 1000
-    with pytest.raises(ValueError, match="force_scale must be a positive length"):
-        lemurs.create_policy("self_attention", "fixed_swapping", force_scale=0.0)
-
-
 def test_structure_options_are_clear_errors():
     with pytest.raises(ValueError, match="unknown head structure 'matchd'; valid choices: matched, paper"):
         lemurs.create_policy("self_attention", "fixed_swapping", structure="matchd")

@@ -16,6 +16,7 @@ model:
   anchor: deviation
   own_gains: true           # every robot's own learned spring to its goal and damping
   damping_floor: 0.5        # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
+  pair_force: 2.0            # learned neighbour forces no potential makes, each component ≤ 2 m/s² (method §3.1)
   closed_loop_robots: [4, 12]
 data:
   task: fixed_swapping

@@ -16,6 +16,7 @@ model:
   anchor: deviation
   own_gains: true           # every robot's own learned spring to its goal and damping
   damping_floor: 0.5        # every robot's damping at least 0.5 (R_vv + 0.5 I, still PSD)
+  pair_force: 2.0            # learned neighbour forces no potential makes, each component ≤ 2 m/s² (method §3.1)
   closed_loop_robots: [4, 12]
 data:
   task: time_varying_swapping
@@ -28,4 +29,4 @@ data:
   window_stride: null
   batch_size: 200           # a new batch of 200 windows ...
   resample_every: 100       # ... every 100 steps
-  mixed_robots: []           # trained at n = 4 alone
+  mixed_robots: [8, 16]      # teams of these sizes in every batch; other backbones: --data.mixed_robots '[]'

@@ -41,8 +41,8 @@ class LemursModule(pl.LightningModule):
             ``"paper"`` (the paper's head, method §3).
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
-        force_scale: the potential's quadratic terms grow only linearly beyond this length, so
-            its forces stay bounded (``None``: off, plain squares).
+        pair_force: the pair port's bound [m/s²]: learned neighbour forces that no potential
+            makes (``None``: off; method §3.2).
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
             (pairwise keeps H continuous as a time-varying graph's edges change).
         cutoff_plateau: matched only, on distance-based graphs: the fraction of the range over
@@ -99,7 +99,7 @@ class LemursModule(pl.LightningModule):
         backbone_options: Optional[dict[str, Any]] = None,
         structure: Literal["matched", "paper"] = "matched",
         anchor: Optional[Literal["deviation", "goal_offset", "none"]] = None,
-        force_scale: Optional[PositiveFloat] = None,
+        pair_force: Optional[PositiveFloat] = None,
         energy_context: Literal["neighbourhood", "pairwise"] = "neighbourhood",
         cutoff_plateau: float = 0.5,
         damping_floor: float = 0.0,
@@ -135,7 +135,7 @@ class LemursModule(pl.LightningModule):
             backbone_options=dict(backbone_options or {}),
             structure=structure,
             anchor=anchor,
-            force_scale=force_scale,
+            pair_force=pair_force,
             energy_context=energy_context,
             cutoff_plateau=cutoff_plateau,
             damping_floor=damping_floor,
