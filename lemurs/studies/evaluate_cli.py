@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-import torch
 import yaml
 
 from lemurs.checkpoints import CheckpointError
@@ -16,6 +15,7 @@ from lemurs.studies.evaluate import DEFAULT_ROBOTS, REPORT_JSON, REPORT_MARKDOWN
 from lemurs.studies.evaluation_inputs import EvaluationError
 from lemurs.studies.evaluation_report import format_markdown
 from lemurs.studies.metrics import DEFAULT_COLLISION_DISTANCE, DEFAULT_GOAL_TOLERANCE, GOAL_REFERENCES
+from lemurs.threads import MANY_ROBOTS, use_threads
 from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
 
@@ -47,7 +47,7 @@ def build_parser() -> VerbParser:
     parser.add_argument("--force", action="store_true", help="scalability: re-evaluate runs that already have a matching evaluation")
     parser.add_argument("--only", default=None, metavar="GLOB", help="scalability: only the runs whose name matches (as lemurs sweep --only)")
     parser.add_argument("--task-option", "--task_option", dest="task_options", action="append", default=[], metavar="NAME=VALUE", help="change a task option for this evaluation (repeatable), e.g. evaluation_spread=density: flocking starts that keep the 4-robot density at every n")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
+    parser.add_argument("--threads", type=int, default=None, help=f"torch threads (default: chosen from the team sizes, one for teams under {MANY_ROBOTS} robots; OMP_NUM_THREADS when set)")
     parser.add_argument("--no-progress", "--no_progress", dest="no_progress", action="store_true", help="no progress bar")
     return parser
 
@@ -74,11 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if code is not None:
         return code
     prog = parser.prog
-    if args.threads is not None:
-        if args.threads < 1:
-            print(f"{prog}: error: --threads must be at least 1, got {args.threads}", file=sys.stderr)
-            return 2
-        torch.set_num_threads(args.threads)
+    if args.threads is not None and args.threads < 1:
+        print(f"{prog}: error: --threads must be at least 1, got {args.threads}", file=sys.stderr)
+        return 2
+    use_threads(args.threads, args.robots or DEFAULT_ROBOTS, prog=prog)
     try:
         if args.scalability:
             if args.checkpoint:

@@ -38,6 +38,7 @@ from lemurs.checkpoints import CheckpointError, checkpoint_metadata, load_policy
 from lemurs.compiled import execution_path
 from lemurs.head import PortHamiltonianPolicy
 from lemurs.training.closed_loop import DEFAULT_SAFE_DISTANCE, closed_loop_objective, energy_rises
+from lemurs.threads import MANY_ROBOTS, use_threads
 from lemurs.verb_parser import VerbParser, parse_or_exit_code
 
 #: Largest gradient norm of one step (the rollout is 250 Euler steps deep).
@@ -182,7 +183,7 @@ def build_parser() -> VerbParser:
         "with a fixed graph, measured 3x faster per step after a cold compile of about 3 min, cached; off "
         "for time-varying graphs, which meet one compiled graph per neighbourhood width: measured slower)",
     )  # fmt: skip
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's own)")
+    parser.add_argument("--threads", type=int, default=None, help=f"torch threads (default: chosen from the team sizes, one for teams under {MANY_ROBOTS} robots; OMP_NUM_THREADS when set)")
     return parser
 
 
@@ -199,10 +200,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise FinetuneError("--out is the checkpoint being tuned; choose another path (the input is only read)")
         if out.exists() and not args.overwrite:
             raise FinetuneError(f"--out {str(out)!r} exists; pass --overwrite to replace it")
-        if args.threads is not None:
-            if args.threads < 1:
-                raise FinetuneError(f"--threads must be at least 1, got {args.threads}")
-            torch.set_num_threads(args.threads)
+        if args.threads is not None and args.threads < 1:
+            raise FinetuneError(f"--threads must be at least 1, got {args.threads}")
+        use_threads(args.threads, args.robots, prog="lemurs finetune")
         policy = load_policy(source)
         if compiles_rollouts(policy, args.compile):
             policy = load_policy(source, compile=True)
