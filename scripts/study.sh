@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# The CPU-sized studies behind docs/results.md on one 2-core CPU: what the matched head can
-# represent of the swapping experts, the fixed-swapping example tuned on its closed loop, the
-# comparison of the four paper backbones on the three tasks (3 seeds) and the scalability study
-# (self-attention trained with n = 4, 8, 16; tested on n = 4 ... 64). Every sweep resumes where
-# it stopped.
+# The CPU-sized studies behind docs/results.md on one 2-core CPU: the interaction ratio of the
+# quickstart recipe on the three tasks (3 seeds, 4 to 128 robots), what the matched head can
+# represent of the swapping experts, the comparison of the four paper backbones on the three tasks
+# (3 seeds) and the scalability study (self-attention trained with n = 4, 8, 16; tested on
+# n = 4 ... 64). Every sweep resumes where it stopped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
@@ -11,9 +11,9 @@ export WANDB_MODE="${WANDB_MODE:-offline}"
 lemurs=.venv/bin/lemurs
 # what the matched head can represent of the swapping experts (their pair terms)
 $lemurs bench expert-terms --json docs/results/closed_loop/expert-terms.json
-# the fixed-swapping example tuned on its own 10 s closed loop (about 30 min on one core)
-[ -f outputs/finetune/example.ckpt ] || $lemurs finetune examples/pretrained/fixed_swapping-self_attention.ckpt --out outputs/finetune/example.ckpt --threads 1
-.venv/bin/python scripts/export_pretrained.py --tuned outputs/finetune/example.ckpt examples/pretrained
+# the interaction ratio, 4 to 128 robots (18 runs of 2-6 min, two at a time)
+$lemurs sweep configs/sweeps/closed_loop_cpu.yaml --sweep-dir sweeps/closed_loop_cpu
+$lemurs bench closed-loop --sweep sweeps/closed_loop_cpu --json docs/results/closed_loop/closed-loop-cpu.json
 $lemurs sweep configs/sweeps/results_comparison.yaml --sweep-dir sweeps/results_comparison
 # seeds 0-2 of the five, as in docs/results.md (drop both --only for all of them)
 $lemurs sweep configs/sweeps/results_scalability.yaml --sweep-dir sweeps/results_scalability --only '*-s[012]-*'

@@ -391,3 +391,18 @@ def test_expert_terms_bench_separates_the_pair_terms(tmp_path, capsys):
         assert rows["release", n]["loss_per_robot"] > 0
     assert rows["release", 4]["growth"] == 1.0
     assert abs(rows["release", 4]["final_without"] - rows["release", 4]["final_expert"]) < 0.05
+
+
+def test_bench_targets_hand_worked():
+    """``meets`` of ``lemurs bench closed-loop``: the ratio target by team size (0.5 to 64 robots,
+    0.7 beyond on swapping; 0.15 on flocking), close pairs against the expert's, the matched head's
+    dH/dt ≤ 0 on 99 % of the sampled executed states, no divergence."""
+    from lemurs.benchmarks.closed_loop import _misses
+
+    row = {"task": "fixed_swapping", "robots": 64, "structure": "matched", "interaction_ratio": 0.6,
+           "close_pairs": 2.0, "expert_close_pairs": 1.0, "dhdt_nonpositive": 0.98, "diverged": 0}  # fmt: skip
+    assert _misses(row) == "ratio>0.5, pairs, H"
+    assert _misses({**row, "robots": 128}) == "pairs, H"  # 0.6 ≤ 0.7 beyond 64 robots
+    assert _misses({**row, "interaction_ratio": 0.4, "close_pairs": 1.0, "dhdt_nonpositive": 0.995}) == "-"
+    assert _misses({**row, "task": "flocking", "interaction_ratio": 0.2, "close_pairs": 0.0, "dhdt_nonpositive": 1.0}) == "ratio>0.15"
+    assert _misses({**row, "structure": "paper", "interaction_ratio": 0.1, "close_pairs": 0.0, "diverged": 1}) == "diverged"

@@ -18,8 +18,8 @@ lists every seed), led by the measure that decides the recipes:
 - ``final_learned`` / ``final_expert``: mean final distance to the goals [m];
 - ``h_nonincreasing``: fraction of executed Euler steps along which H does not rise, and
   ``dhdt_nonpositive``: fraction of the sampled executed states at which the continuous-time
-  ``dH/dt = ∇H · [v, u]`` is ≤ 0 (what the matched head guarantees); target ≥ 0.99 for the
-  matched head (``H``);
+  ``dH/dt = ∇H · [v, u]`` is ≤ 0 (what the matched head guarantees without the pair port,
+  method §3.4); target: ``dhdt_nonpositive`` ≥ 0.99 for the matched head (``H``);
 - ``diverged``: diverged trials over all trials; target 0;
 - ``loss_per_robot``: the test loss per robot (the squared state error against the expert
   from the same start, averaged over the 10 s).
@@ -48,7 +48,7 @@ from typing import Any
 #: Targets of the interaction ratio: at most this up to ``LARGE_TEAM`` robots, and beyond it.
 TARGET_INTERACTION = {"fixed_swapping": (0.5, 0.7), "time_varying_swapping": (0.5, 0.7), "flocking": (0.15, 0.15)}
 LARGE_TEAM = 64
-TARGET_H_NONINCREASING = 0.99
+TARGET_DHDT_NONPOSITIVE = 0.99
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -131,7 +131,7 @@ def _misses(row: dict[str, Any]) -> str:
         missed.append(f"ratio>{target:g}")
     if row["close_pairs"] is None or row["expert_close_pairs"] is None or row["close_pairs"] > row["expert_close_pairs"]:
         missed.append("pairs")
-    if row["structure"] == "matched" and (row["h_nonincreasing"] or 0.0) < TARGET_H_NONINCREASING:
+    if row["structure"] == "matched" and (row["dhdt_nonpositive"] or 0.0) < TARGET_DHDT_NONPOSITIVE:
         missed.append("H")
     if row["diverged"]:
         missed.append("diverged")
