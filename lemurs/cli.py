@@ -74,7 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     _exit_quickly()
     argv = list(sys.argv[1:] if argv is None else argv)
-    if not argv or argv[0] in {"-h", "--help", "help"}:
+    if not argv:  # no verb: the usage, as an error (exit 2, like any command missing its argument)
+        print(_usage(), file=sys.stderr)
+        return 2
+    if argv[0] in {"-h", "--help", "help"}:
         print(_usage())
         return 0
     verb, rest = argv[0], argv[1:]

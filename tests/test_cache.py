@@ -47,6 +47,15 @@ def test_list_shows_every_dataset_with_its_size_and_the_total(cache: Path, capsy
     assert lines[-1] == f"{cache}: 3 dataset folders, {format_size(total)}"
 
 
+def test_list_orders_team_sizes_as_numbers(tmp_path: Path, capsys) -> None:
+    root = tmp_path / "cache"
+    for robots in (16, 4, 8):
+        generate_dataset("fixed_swapping", robots=robots, cache_dir=root, **SMALL)
+    assert cli.main(["cache", "list", "--dir", str(root)]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()[:-1]
+    assert [line.split("n=")[1].split()[0] for line in lines] == ["4", "8", "16"]
+
+
 def test_clear_everything_needs_yes_and_keeps_other_files(cache: Path, capsys) -> None:
     before = entry_names(cache)
     assert cli.main(["cache", "clear", "--dir", str(cache)]) == 2

@@ -14,6 +14,12 @@ def test_usage_lists_every_verb(capsys):
         assert verb in out
 
 
+def test_bare_lemurs_prints_the_usage_as_an_error(capsys):
+    assert cli.main([]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and "fit" in captured.err and "evaluate" in captured.err
+
+
 def test_unknown_verb_names_the_valid_ones(capsys):
     assert cli.main(["trian"]) == 2
     err = capsys.readouterr().err

@@ -410,3 +410,11 @@ def test_bench_evaluate_smoke(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
     rows = json.loads(output.read_text())["rows"]
     assert len(rows) == 1 and rows[0]["robots"] == 6 and rows[0]["seconds"] > 0 and rows[0]["peak_rss_mb"] > 0
     assert "seconds_per_trial" in capsys.readouterr().out
+
+
+def test_help_says_which_checkpoint_a_run_folder_means(capsys: pytest.CaptureFixture) -> None:
+    """A run folder is read as its tuned.ckpt where it has one (lemurs.checkpoints.run_policy_checkpoint)."""
+    with pytest.raises(SystemExit):
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "a run directory (its checkpoints/tuned.ckpt where the run was tuned, else best.ckpt)" in text

@@ -51,7 +51,8 @@ def format_size(size: float) -> str:
 
 
 def cache_entries(cache_dir: str | os.PathLike | None = None) -> list[CacheEntry]:
-    """The dataset folders under ``cache_dir`` (default :func:`lemurs.data.dataset.default_cache_dir`), by name."""
+    """The dataset folders under ``cache_dir`` (default :func:`lemurs.data.dataset.default_cache_dir`), by task,
+    team size (as a number: 4, 8, 16, 32), variant and name."""
     root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
     if not root.is_dir():
         return []
@@ -70,7 +71,13 @@ def cache_entries(cache_dir: str | os.PathLike | None = None) -> list[CacheEntry
         except (OSError, ValueError):
             pass
         entries.append(CacheEntry(path, folder_size(path), config, created, complete=bool(config) and not leftover))
-    return entries
+    return sorted(entries, key=_order)
+
+
+def _order(entry: CacheEntry) -> tuple[str, int, str, str]:
+    robots = entry.config.get("robots")
+    size = robots if isinstance(robots, int) and not isinstance(robots, bool) else -1
+    return (str(entry.config.get("task", "")), size, str(entry.config.get("variant", "")), entry.path.name)
 
 
 def matching(entries: Sequence[CacheEntry], **filters: Any) -> list[CacheEntry]:

@@ -28,7 +28,7 @@ def build_parser() -> VerbParser:
         "the default folder <run_dir>/evaluation is numbered evaluation-2, ... when taken, and an --out "
         "folder that holds an evaluation is refused unless --overwrite.",
     )
-    parser.add_argument("checkpoint", nargs="?", help="checkpoint file (lemurs fit's checkpoints/best.ckpt, or save_policy's), or a run directory (its best checkpoint)")
+    parser.add_argument("checkpoint", nargs="?", help="checkpoint file (lemurs fit's checkpoints/best.ckpt, or save_policy's), or a run directory (its checkpoints/tuned.ckpt where the run was tuned, else best.ckpt)")
     parser.add_argument("--scalability", metavar="SWEEP_DIR", help="evaluate every run of a sweep and plot test loss / n (paper Fig. 3)")
     parser.add_argument("--robots", type=int, nargs="+", default=None, metavar="N", help="team sizes, checked before any work (default 4 12 32 64 128, with --scalability 4 8 16 32 64; a fixed-size backbone: its training size)")
     parser.add_argument("--trials", type=int, default=10, help="rollouts per team size (default 10)")
