@@ -414,7 +414,9 @@ def test_bench_evaluate_smoke(tmp_path: Path, capsys: pytest.CaptureFixture) -> 
 
 def test_help_says_which_checkpoint_a_run_folder_means(capsys: pytest.CaptureFixture) -> None:
     """A run folder is read as its tuned.ckpt where it has one (lemurs.checkpoints.run_policy_checkpoint)."""
-    with pytest.raises(SystemExit):
+    try:
         main(["--help"])
+    except SystemExit:  # argparse's own --help
+        pass
     text = " ".join(capsys.readouterr().out.split())
     assert "a run directory (its checkpoints/tuned.ckpt where the run was tuned, else best.ckpt)" in text
