@@ -8,11 +8,10 @@ policy ``u`` and rolls out the closed loop (forward Euler; torchdiffeq's other s
 * ``"matched"`` (default, method §3.1): ``H = Σ_i ½‖v_i‖² + U(p)`` with ``U ≥ 0`` from the H
   backbone on position-only tokens, ``J = [[0, I], [−I, J_vv]]``, ``R = [[0, 0], [0, R_vv]]``.
   Then ``ṗ = ∂H/∂v = v`` exactly, so the desired flow *is* what the robots execute,
-  ``u = −∇_p U + (J_vv − R_vv) v`` and along the executed closed loop
-  ``dH/dt = −vᵀ R_vv v ≤ 0`` for any weights. ``U`` is anchored at the task's goal layout
-  (``U = 0``, ``∇U = 0`` with every robot on its goal). With ``own_gains`` (the recipe's
-  default in the configs) ``U`` also holds every robot's own spring to its goal and ``R_vv``
-  its own damping, two learned scalars: ``u_i ⊃ −k (p_i − p̄_i) − c v_i``.
+  ``u = −∇_p U + (J_vv − R_vv) v`` and along the executed closed loop ``dH/dt = −vᵀ R_vv v ≤ 0``
+  for any weights (with the pair port, ``pair_force``, plus ``Σ_i v_i · f_i``: method §3.4).
+  ``U`` is anchored at the task's goal layout (``U = 0``, ``∇U = 0`` with every robot on its
+  goal). ``own_gains``: every robot's own learned spring and damping, ``u_i ⊃ −k (p_i − p̄_i) − c v_i``.
 * ``"paper"`` (the paper's head as printed): ``R`` with 4×4 blocks
   ``[R]_ij = −(Z_ij + Z_ji)``, ``[R]_ii = Z_ii + Σ_j (Z_ij + Z_ji)``, ``Z_ij = B_ij B_ijᵀ``
   (**Decision**: ``B Bᵀ`` instead of the paper's plain reshape); ``J`` the per-robot gyrator
@@ -97,10 +96,8 @@ class PortHamiltonianPolicy(nn.Module):
         adjoint: integrate gradients with ``odeint_adjoint`` instead of backpropagating
             through the solver (note: with Euler this is not the discrete gradient).
         norm_offset: δ of the smoothed norms in the H tokens.
-        pair_force: matched only: ``None`` (default) no pair port; a bound ``F`` [m/s²] adds
-            learned forces from each neighbour's relative state, each component below ``F``
-            (:mod:`lemurs.pair_port`): forces no potential makes. The closed loop is then
-            passive with respect to that port, not dissipative (method §3.2).
+        pair_force: matched only: ``None`` (default) or the bound ``F`` [m/s²] of the pair port's
+            learned neighbour forces (:mod:`lemurs.pair_port`, method §3.1, §3.4).
         energy_context: what the H backbone sees for each slot's encodings:
             ``"neighbourhood"`` (default) the ego's whole token set; ``"pairwise"`` the self
             token alone for the self slot and (self, member) for each neighbour slot, so a
@@ -357,8 +354,7 @@ class PortHamiltonianPolicy(nn.Module):
         return total
 
     def add_pair_forces(self, flow: Tensor, tokens: TokenSet) -> Tensor:
-        """``flow`` (flat ``[N, 4]``) plus the pair port's forces on its velocity rows
-        (``pair_force``, :mod:`lemurs.pair_port`); ``flow`` itself without the port."""
+        """``flow`` (flat ``[N, 4]``) plus the pair port's forces on its velocity rows, if any."""
         if self.pair_port is None:
             return flow
         force = self.pair_port(tokens)

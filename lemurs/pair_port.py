@@ -1,4 +1,4 @@
-"""The pair port: learned, bounded forces between neighbours that no potential makes (method §3.2).
+"""The pair port: learned, bounded forces between neighbours that no potential makes (method §3.1).
 
 The matched head's ``u = −∇_p U + (J_vv − R_vv) v`` can only represent pair forces that are a
 potential's gradient. The release swapping expert's pair term is not one: it pushes both robots

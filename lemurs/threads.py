@@ -1,8 +1,10 @@
 """How many torch threads a command uses: chosen from the team sizes of its work.
 
 The head's work on small teams is thousands of small operations whose cost is their dispatch:
-a second thread only spins, and on a busy machine it makes a rollout many times slower. Large
-teams have tensors big enough to share (docs/benchmarks.md, "Threads by team size"). So
+a second thread only spins, and on a busy machine it makes a rollout many times slower (the
+time-varying example's 10-trial evaluation at n = 4 on the 2-core machine: 118 s with torch's
+default threads against 4.3 s with one). Only teams of thousands of robots have tensors big
+enough to share; :data:`MANY_ROBOTS` is set conservatively there. So
 :func:`choose_threads` takes, in this order:
 
 1. ``--threads N`` when given;
@@ -24,7 +26,7 @@ from typing import Iterable
 
 __all__ = ["MANY_ROBOTS", "MAX_THREADS_ENVIRONMENT", "available_cores", "choose_threads", "threads_for", "use_threads"]
 
-#: Teams of at least this many robots get more than one thread (measured: docs/benchmarks.md).
+#: Teams of at least this many robots get more than one thread.
 MANY_ROBOTS = 4096
 #: The most threads one sweep run may use (its share of the cores), set by the sweep's launcher.
 MAX_THREADS_ENVIRONMENT = "LEMURS_MAX_THREADS"

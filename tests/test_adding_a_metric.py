@@ -75,7 +75,7 @@ def test_the_added_metric_reaches_the_report_and_the_study(added, tmp_path) -> N
     markdown = (tmp_path / "evaluation" / "evaluation.md").read_text()
     header = next(line for line in markdown.splitlines() if line.startswith("| n"))
     assert header.rstrip(" |").endswith("| path learned [m]")
-    assert f"- `{NAME}`: mean over robots" in markdown
+    assert f"- path learned [m] (`{NAME}`): mean over robots" in markdown
 
     run = scalability._run_result({"name": "run", "seed": 0}, report, tmp_path)
     row = scalability.aggregate([run])[0]

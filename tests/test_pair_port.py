@@ -1,4 +1,4 @@
-"""The pair port (lemurs.pair_port, method §3.2): learned bounded neighbour forces.
+"""The pair port (lemurs.pair_port, method §3.1): learned bounded neighbour forces.
 
 References are independent of the port's gather: loops over the task graph's neighbour lists,
 hand-worked saturation values, the same policy without the port, central finite differences of

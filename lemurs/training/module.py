@@ -42,7 +42,7 @@ class LemursModule(pl.LightningModule):
         anchor: matched only: ``"deviation"``, ``"goal_offset"`` or ``"none"`` (how the
             potential is anchored at the goal layout, :class:`~lemurs.head.PortHamiltonianPolicy`).
         pair_force: the pair port's bound [m/s²]: learned neighbour forces that no potential
-            makes (``None``: off; method §3.2).
+            makes (``None``: off; method §3.1).
         energy_context: ``"neighbourhood"`` or ``"pairwise"``: what the H backbone sees per slot
             (pairwise keeps H continuous as a time-varying graph's edges change).
         cutoff_plateau: matched only, on distance-based graphs: the fraction of the range over

@@ -262,8 +262,12 @@ def _execute(
                     write_index(sweep_dir, index)
                     display.update(True, _counts(entries))
                     display.write(f"{_finished_line(done, len(queue), entry)} | {display.status(_counts(entries))}")
-        except (KeyboardInterrupt, stopping.RunStopped) as caught:
-            interrupted, stopped_by = True, getattr(caught, "signum", None)
+        except (KeyboardInterrupt, stopping.RunStopped, SystemError) as caught:
+            # a stop raised inside an extension's call (Ray's wait) reaches Python as a SystemError
+            stop = caught.__context__ if isinstance(caught, SystemError) else caught
+            if isinstance(caught, SystemError) and not isinstance(stop, (KeyboardInterrupt, stopping.RunStopped)):
+                raise
+            interrupted, stopped_by = True, getattr(stop, "signum", None)
             stopped = engine.stop_all() if engine is not None else []
             for name in stopped:
                 by_name[name].update(
