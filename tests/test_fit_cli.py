@@ -144,3 +144,12 @@ def test_the_command_prints_only_the_error_line(tmp_path: Path) -> None:
     assert result.returncode == 2
     lines = (result.stdout + result.stderr).strip().splitlines()
     assert lines == ["lemurs fit: error: the data config is invalid: batch_size must be a positive integer, got 0"]
+
+
+def test_a_yaml_syntax_error_names_the_config_file(tmp_path: Path, capsys) -> None:
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("trainer:\n  max_steps: [1, 2\n")
+    assert cli_main(["fit", "--config", str(BASE), "--config", str(broken), "--run_root", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"'{broken}', line 2" in err and "<unicode string>" not in err, err
+    assert not (tmp_path / "runs").exists()

@@ -53,7 +53,8 @@ def _start(arguments: Any, datamodule_class: type | None) -> tuple[LemursCLI, Ba
         parser = getattr(cli, "parser", None)
         subcommand = arguments[0] if isinstance(arguments, list) and arguments else None
         options = parser_options(parser, subcommand) if parser is not None else []
-        raise ConfigError(explain_parse_error(str(error), options)) from None
+        words = arguments if isinstance(arguments, list) else []
+        raise ConfigError(explain_parse_error(str(error), options, words)) from None
     except (Exception, RunStopped) as error:
         return cli, error
     finally:

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import re
+from pathlib import Path
 from typing import Any, Iterable
 
 from jsonargparse import DefaultHelpFormatter
@@ -226,9 +227,38 @@ def unknown_option_message(option: str, options: Iterable[str]) -> str:
     return f"unknown option {option}{hint}; {where}: {', '.join(same_group)}"
 
 
-def explain_parse_error(message: str, options: Iterable[str] = ()) -> str:
-    """A jsonargparse error as one line naming the user's option (and the valid ones)."""
-    text = str(message)
+def config_files(arguments: Iterable[str]) -> list[str]:
+    """The ``--config`` files among command-line ``arguments``, in order."""
+    words, files = list(arguments), []
+    for index, word in enumerate(words):
+        if word == "--config" and index + 1 < len(words):
+            files.append(words[index + 1])
+        elif word.startswith("--config="):
+            files.append(word.split("=", 1)[1])
+    return files
+
+
+def name_the_yaml_file(message: str, arguments: Iterable[str]) -> str:
+    """A YAML syntax error says ``"<unicode string>"`` where the file was: put in the first
+    ``--config`` file that does not parse."""
+    if "<unicode string>" not in message:
+        return message
+    import yaml
+
+    for name in config_files(arguments):
+        try:
+            yaml.safe_load(Path(name).read_text())
+        except yaml.YAMLError:
+            return message.replace('"<unicode string>"', repr(name)).replace("<unicode string>", name)
+        except OSError:
+            continue
+    return message
+
+
+def explain_parse_error(message: str, options: Iterable[str] = (), arguments: Iterable[str] = ()) -> str:
+    """A jsonargparse error as one line naming the user's option (and the valid ones), and the
+    config file of a YAML syntax error."""
+    text = name_the_yaml_file(str(message), arguments)
     match = _PARSER_KEY.search(text)
     if match:
         return f"{user_option(match.group(1))}: {_condense(match.group(2))}"
