@@ -26,7 +26,7 @@ VERBS: dict[str, tuple[str, str]] = {
     "evaluate": ("lemurs.studies.evaluate_cli:main", "closed-loop evaluation of a checkpoint over team sizes (or --scalability SWEEP_DIR)"),
     "sweep": ("lemurs.studies.sweep.cli:main", "run a grid of tasks x backbones x seeds x overrides"),
     "compare": ("lemurs.studies.compare:main", "learning curves and tables from a sweep directory"),
-    "bench": ("lemurs.bench:main", "benchmarks: datagen, train-step, rollout, backbones, evaluate"),
+    "bench": ("lemurs.bench:main", "speed and closed-loop benchmarks: a table and JSON (lemurs bench --help lists the suites)"),
     "list": ("lemurs.cli:list_main", "list registered tasks and backbones"),
 }
 

@@ -48,3 +48,15 @@ def test_bench_lists_suites_and_rejects_unknown(capsys):
     assert "train-step" in capsys.readouterr().out
     assert cli.main(["bench", "trainstep"]) == 2
     assert "valid suites" in capsys.readouterr().err
+
+
+def test_the_bench_suites_are_listed_in_one_place(capsys):
+    """The top-level usage points to ``lemurs bench --help``, which lists every suite."""
+    from lemurs.bench import SUITES
+
+    assert cli.main(["--help"]) == 0
+    usage = capsys.readouterr().out
+    assert "lemurs bench --help lists the suites" in usage and "train-step" not in usage
+    cli.main(["bench", "--help"])
+    listed = capsys.readouterr().out
+    assert all(name in listed for name in SUITES)
