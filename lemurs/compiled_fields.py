@@ -69,9 +69,7 @@ def closed_loop_field(
     gradient, (features, edge_weight) = torch.func.grad(total_energy, has_aux=True)(state)
     tokens = TokenSet(features, mask, member, edge_weight, batch, robots)
     flat_gradient = gradient.reshape(-1, STATE)
-    interconnection = policy.apply_interconnection(policy.j_encoder(tokens), tokens, flat_gradient)
-    flow = interconnection - policy.apply_dissipation(policy.r_encoder(tokens), tokens, flat_gradient)
-    flow = policy.add_pair_forces(flow, tokens).view_as(state)
+    flow = policy.flow_from_gradient(policy.r_encoder(tokens), policy.j_encoder(tokens), tokens, flat_gradient).view_as(state)
     if dynamics == "desired":
         return flow
     return torch.cat([state[..., VELOCITY:], flow[..., VELOCITY:]], dim=-1)
@@ -240,9 +238,7 @@ def grouped_field(
         return torch.cat(encoded).index_select(0, position)
 
     flat_gradient = gradient.reshape(-1, STATE)
-    interconnection = policy.apply_interconnection(encode(policy.j_encoder), tokens, flat_gradient)
-    flow = interconnection - policy.apply_dissipation(encode(policy.r_encoder), tokens, flat_gradient)
-    flow = policy.add_pair_forces(flow, tokens).view_as(state)
+    flow = policy.flow_from_gradient(encode(policy.r_encoder), encode(policy.j_encoder), tokens, flat_gradient).view_as(state)
     if dynamics == "desired":
         return flow
     return torch.cat([state[..., VELOCITY:], flow[..., VELOCITY:]], dim=-1)

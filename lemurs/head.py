@@ -353,8 +353,10 @@ class PortHamiltonianPolicy(nn.Module):
             total = total + 0.5 * self.own_stiffness() * energy.own_offset.pow(2).sum(-1)
         return total
 
-    def add_pair_forces(self, flow: Tensor, tokens: TokenSet) -> Tensor:
-        """``flow`` (flat ``[N, 4]``) plus the pair port's forces on its velocity rows, if any."""
+    def flow_from_gradient(self, r_encoding: Tensor, j_encoding: Tensor, tokens: TokenSet, gradient: Tensor) -> Tensor:
+        """``(J − R)∇H`` plus the pair port's forces on the velocity rows, if any: the closed
+        loop's field from ``∇H`` (flat ``[N, 4]``), for the eager and the compiled paths alike."""
+        flow = self.apply_interconnection(j_encoding, tokens, gradient) - self.apply_dissipation(r_encoding, tokens, gradient)
         if self.pair_port is None:
             return flow
         force = self.pair_port(tokens)
@@ -436,10 +438,7 @@ class PortHamiltonianPolicy(nn.Module):
             rj_tokens = rj_tokens.with_features(rj_tokens.features.detach())
         flat_gradient = gradient.reshape(-1, STATE)
         r_encoding, j_encoding = encode(self.r_encoder, rj_tokens), encode(self.j_encoder, rj_tokens)
-        flow = self.apply_interconnection(j_encoding, rj_tokens, flat_gradient) - self.apply_dissipation(
-            r_encoding, rj_tokens, flat_gradient
-        )
-        flow = self.add_pair_forces(flow, rj_tokens)
+        flow = self.flow_from_gradient(r_encoding, j_encoding, rj_tokens, flat_gradient)
         return Evaluation(flow.view_as(state), gradient, energy, rj_tokens, r_encoding, j_encoding)
 
     def control(self, state: Tensor, goal: Tensor) -> Tensor:

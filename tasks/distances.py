@@ -30,6 +30,19 @@ def _as_time_batch(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     return trajectory, goal
 
 
+def _check_against_expert(
+    rollout: Tensor, expert: Tensor, name: str, shape_of: str, measure: str, needs_a_step: bool = True
+) -> None:
+    """ValueError unless ``rollout`` is ``[samples, trials, robots, 4]``, ``expert`` has its shape and
+    (``needs_a_step``) there is a sample after the start."""
+    if rollout.dim() != 4 or rollout.shape[-1] != STATE_DIM:
+        raise ValueError(f"{name} must be [samples, trials, robots, 4], got {list(rollout.shape)}")
+    if expert.shape != rollout.shape:
+        raise ValueError(f"expert must have {shape_of} shape {list(rollout.shape)}, got {list(expert.shape)}")
+    if needs_a_step and rollout.shape[0] < 2:
+        raise ValueError(f"{measure} needs at least one step after the start (samples >= 2)")
+
+
 def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, include_start: bool = False) -> Tensor:
     """Test loss of the learned rollout against the expert's, per trial (method §4, paper Eq. (loss_function)).
 
@@ -43,12 +56,7 @@ def trajectory_loss(learned: Tensor, expert: Tensor, per_robot: bool = True, inc
     Shapes:
         learned, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
     """
-    if learned.dim() != 4 or learned.shape[-1] != STATE_DIM:
-        raise ValueError(f"learned must be [samples, trials, robots, 4], got {list(learned.shape)}")
-    if expert.shape != learned.shape:
-        raise ValueError(f"expert must have the learned trajectory's shape {list(learned.shape)}, got {list(expert.shape)}")
-    if learned.shape[0] < 2 and not include_start:
-        raise ValueError("trajectory_loss needs at least one step after the start (samples >= 2)")
+    _check_against_expert(learned, expert, "learned", "the learned trajectory's", "trajectory_loss", not include_start)
     error = (learned - expert).pow(2)
     if not include_start:
         error = error[1:]
@@ -67,12 +75,7 @@ def tracking_error(trajectory: Tensor, expert: Tensor) -> Tensor:
     Shapes:
         trajectory, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
     """
-    if trajectory.dim() != 4 or trajectory.shape[-1] != STATE_DIM:
-        raise ValueError(f"trajectory must be [samples, trials, robots, 4], got {list(trajectory.shape)}")
-    if expert.shape != trajectory.shape:
-        raise ValueError(f"expert must have the trajectory's shape {list(trajectory.shape)}, got {list(expert.shape)}")
-    if trajectory.shape[0] < 2:
-        raise ValueError("tracking_error needs at least one step after the start (samples >= 2)")
+    _check_against_expert(trajectory, expert, "trajectory", "the trajectory's", "tracking_error")
     distance = torch.linalg.vector_norm(trajectory[1:, ..., :2] - expert[1:, ..., :2], dim=-1)
     return distance.mean(dim=(0, 2))
 
