@@ -80,6 +80,19 @@ def tracking_error(trajectory: Tensor, expert: Tensor) -> Tensor:
     return distance.mean(dim=(0, 2))
 
 
+def interaction_ratio(trajectory: Tensor, reference: Tensor, expert: Tensor) -> Tensor:
+    """The interaction ratio per trial (method §4.4): ``tracking_error(trajectory, expert)`` over
+    ``tracking_error(reference, expert)``, the reference being the task's no-interaction
+    rollout from the same start; NaN where the reference follows the expert exactly (the
+    expert's interaction terms never acted), the ratio being undefined there.
+
+    Shapes:
+        trajectory, reference, expert: ``[K + 1, trials, robots, 4]``; output: ``[trials]``
+    """
+    ignoring = tracking_error(reference, expert)
+    return torch.where(ignoring > 0, tracking_error(trajectory, expert) / ignoring, torch.full_like(ignoring, float("nan")))
+
+
 def final_goal_distance(trajectory: Tensor, goal: Tensor) -> tuple[Tensor, Tensor]:
     """Distance of every robot's final position to its goal position, mean and max over robots.
 

@@ -582,6 +582,13 @@ def test_tracking_error_in_closed_form():
     assert distances.tracking_error(moving, expert).item() == pytest.approx(0.1, rel=1e-6)
     with pytest.raises(ValueError, match="shape"):
         distances.tracking_error(moving, expert[:-1])
+    # the interaction ratio: robot 1 at half the speed in the reference, 0.05 m; undefined (NaN)
+    # where the reference follows the expert exactly
+    half = expert.clone()
+    half[:, 0, 1, 0] = 5.0 + 1.0 * time
+    assert distances.interaction_ratio(moving, half, expert).item() == pytest.approx(2.0, rel=1e-6)
+    assert distances.interaction_ratio(expert, half, expert).tolist() == [0.0]
+    assert math.isnan(distances.interaction_ratio(moving, expert, expert).item())
 
 
 def test_simulate_expert_with_another_control():

@@ -24,7 +24,7 @@ from lemurs.studies.metrics import (
     proximity,
     trajectory_loss,
 )
-from lemurs.tasks.distances import final_goal_distance, tracking_error
+from lemurs.tasks.distances import final_goal_distance, interaction_ratio, tracking_error
 
 #: Cell formats of the markdown table (see :func:`lemurs.studies.evaluation_report.format_cell`).
 CELL_KINDS = ("float", "percent", "count", "diverged")
@@ -73,8 +73,7 @@ class TeamRollouts:
         return tracking_error(self.reference, self.expert)
 
     def interaction_ratio(self) -> Tensor:
-        reference = self.reference_tracking
-        return torch.where(reference > 0, self.tracking / reference, torch.full_like(reference, float("nan")))
+        return self.where_finite(interaction_ratio(torch.nan_to_num(self.learned), self.reference, self.expert))
 
     @cached_property
     def final_learned(self) -> tuple[Tensor, Tensor]:

@@ -22,7 +22,7 @@ import torch
 from torch import Tensor
 
 from lemurs.head import PortHamiltonianPolicy
-from lemurs.tasks.distances import final_goal_distance, tracking_error, trajectory_loss
+from lemurs.tasks.distances import final_goal_distance, interaction_ratio, trajectory_loss
 
 #: A visited state farther than this from every goal is not relabelled (a diverging rollout:
 #: the expert's windows from there would dominate the loss).
@@ -94,7 +94,7 @@ def closed_loop_scores(
     diverged = torch.full_like(distance, float("inf"))
     kept = torch.where(finite[None, :, None, None], trajectory, expert)
     loss = trajectory_loss(kept, expert)
-    ratio = tracking_error(kept, expert) / tracking_error(reference, expert).clamp(min=1e-12)
+    ratio = interaction_ratio(kept, reference, expert)
     return torch.where(finite, distance, diverged), torch.where(finite, loss, diverged), torch.where(finite, ratio, diverged)
 
 
